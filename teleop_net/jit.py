@@ -5,8 +5,16 @@ Every kernel is compiled with :data:`njit` from here, so the choice is made once
 * ``cache=True``: compiled code is cached next to the sources (``__pycache__``), so the
   warm-up cost is paid once per machine, not once per process (see BENCHMARKS.md).
 * ``nogil=True``: a real-time node may run telemetry in another thread.
-* ``fastmath=False``: energy sums and the passivity invariants want exact IEEE semantics
-  (no reassociation, no flush-to-zero); the energy-audit test relies on it.
+* ``fastmath=False`` by default: exact IEEE semantics (no reassociation, no flush-to-zero).
+  The link's delivery policy (:mod:`kernels.delayline`, inlined into the simulator's loop)
+  must equal its plain-Python reference bit for bit, and does.
+* :func:`model_kernel`, the two per-tick model kernels (``plant_step``, ``side_tick``) and
+  what numba inlines into them, add :data:`MODEL_FASTMATH`: fused multiply-add (one
+  rounding instead of two), ``x / y`` as ``x * (1 / y)`` for a reused divisor, and no
+  distinction of -0.0. Each changes a result by at most a few ulp (more accurate, for the
+  FMA); no NaN/inf assumption (``nnan``/``ninf``) and no reassociation, so the NaN guards,
+  the energy audit (closes to ~1e-15) and the passivity invariants hold as before
+  (tests/test_sim.py, test_control_kernels.py). Measured: ~10 % of the lockstep tick.
 * ``error_model="numpy"``: a division by zero gives inf/nan (which the kernels guard
   against explicitly) instead of raising from inside a 1 kHz tick.
 
@@ -49,6 +57,7 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
 
 JIT_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 KERNEL_OPTIONS = dict(JIT_OPTIONS, _nrt=False)
+MODEL_FASTMATH = frozenset({"contract", "arcp", "nsz"})
 
 
 def njit(*args, **kwargs):
@@ -65,3 +74,10 @@ def kernel(*args, **kwargs):
     opts = dict(KERNEL_OPTIONS)
     opts.update(kwargs)
     return njit(*args, **opts)
+
+
+def model_kernel(*args, **kwargs):
+    """:func:`kernel` with :data:`MODEL_FASTMATH` (``plant_step``, ``side_tick``)."""
+    opts = dict(fastmath=set(MODEL_FASTMATH))
+    opts.update(kwargs)
+    return kernel(*args, **opts)

@@ -103,7 +103,7 @@ def netem_params_for(exp: Experiment):
     return p.copy(), p.copy()
 
 
-@kernel
+@kernel(inline="always")
 def _mark_corrupt(rx, n, flags):
     """A corrupted packet fails the receiver's check: mark it non-finite (counted, dropped)."""
     for i in range(n):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -282,11 +284,34 @@ def test_hard_stop_holds_a_pushed_joint():
 
 
 def test_smooth_sign_is_tanh():
-    """The friction's tanh is evaluated through expm1 (plant.smooth_sign): same function."""
-    x = np.concatenate([np.linspace(-40.0, 40.0, 20001), np.geomspace(1e-300, 1.0, 500),
-                        -np.geomspace(1e-300, 1.0, 500), [0.0, -0.0, 1e3, -1e3, np.inf, -np.inf]])
+    """The friction's tanh (plant.smooth_sign: -e/(e + 2) with the inline expm1) is
+    numpy.tanh to 3 ulp everywhere (1 ulp for most arguments), odd, and saturates to
+    exactly +-1 (no overflow at +-inf); NaN stays NaN."""
+    x = np.concatenate([np.linspace(-40.0, 40.0, 40001), np.geomspace(1e-300, 1.0, 500),
+                        -np.geomspace(1e-300, 1.0, 500), [0.0, -0.0, 19.9, 20.0, 20.1, 1e3,
+                                                          -1e3, np.inf, -np.inf]])
     got = np.array([P.smooth_sign(v) for v in x])
-    np.testing.assert_allclose(got, np.tanh(x), rtol=4e-16, atol=0)
+    ref = np.tanh(x)
+    ulps = np.abs(got - ref) / np.spacing(np.abs(ref))
+    assert ulps.max() <= 3.0
+    assert np.mean(ulps <= 1.0) > 0.9
+    np.testing.assert_array_equal(got[x > 20.0], 1.0)
+    np.testing.assert_array_equal(got[x < -20.0], -1.0)
+    np.testing.assert_array_equal(np.array([P.smooth_sign(-v) for v in x]), -got)
+    assert math.isnan(P.smooth_sign(math.nan))
+
+
+def test_inline_expm1_matches_libm():
+    """plant.expm1_neg(y) = expm1(-y) to 1 ulp on its whole range [0, 40], including each
+    Cody-Waite interval's ends (n ln2 +- ln2/2) and tiny y (relative accuracy kept)."""
+    ln2 = math.log(2.0)
+    y = np.concatenate([np.linspace(0.0, 40.0, 40001), np.geomspace(1e-300, 0.4, 2000),
+                        (np.arange(1, 58) + 0.5) * ln2, (np.arange(1, 58) - 0.5) * ln2])
+    y = y[y <= P.TANH_ONE_BEYOND]
+    got = np.array([P.expm1_neg(v) for v in y])
+    ref = np.expm1(-y)
+    ulps = np.abs(got - ref) / np.maximum(np.spacing(np.abs(ref)), 5e-324)
+    assert ulps.max() <= 1.0
 
 
 def test_trig_identity_terms_match_printed_form():

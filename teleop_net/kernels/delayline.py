@@ -546,7 +546,7 @@ def _plan_copy(t_send, base_delay, size_bytes, nm, rng, ps, out, row, flags):
     out[row, PL_FLAGS] = flags
 
 
-@njit(_nrt=False)
+@njit(_nrt=False, inline="always")
 def plan_packet(t_send, base_delay, size_bytes, nm, rng, plan_state, out):
     """Plan one packet: duplicate, loss, corrupt, limit, reorder, delay, order/rate.
 
@@ -643,6 +643,13 @@ def _sift_down(dl, i, n):
 
 
 @njit(inline="always")
+def _wrap(i, cap):
+    """i % cap for 0 <= i < 2 cap (ring indices): a compare instead of an integer division
+    (~40 cycles on this machine's cores, three per tick and line)."""
+    return i - cap if i >= cap else i
+
+
+@njit(inline="always")
 def _heap_insert(dl, release, seq, payload_row, flags):
     """Store a copy in a free slot and queue it: ring lane if its key is above the ring's
     newest (keys are unique: the stamp grows), else heap lane."""
@@ -662,12 +669,12 @@ def _heap_insert(dl, release, seq, payload_row, flags):
     meta[DLM_COUNT] = n + 1
     rn = meta[DLM_RING_N]
     if rn > 0:
-        tail = dl.ring[(meta[DLM_RING_HEAD] + rn - 1) % cap]
+        tail = dl.ring[_wrap(meta[DLM_RING_HEAD] + rn - 1, cap)]
         to_ring = _less(dl, tail, slot)
     else:
         to_ring = True
     if to_ring:
-        dl.ring[(meta[DLM_RING_HEAD] + rn) % cap] = slot
+        dl.ring[_wrap(meta[DLM_RING_HEAD] + rn, cap)] = slot
         meta[DLM_RING_N] = rn + 1
     else:
         hn = meta[DLM_HEAP_N]
@@ -693,7 +700,7 @@ def _head(dl):
 
 
 # --------------------------------------------------------------------------- apply
-@njit(_nrt=False)
+@njit(_nrt=False, inline="always")
 def delay_line_push(dl, t_send, seq, payload_row, base_delay, size_bytes, nm, rng, plan_state):
     """Plan a packet and enqueue its surviving copies; returns how many were enqueued (0-2).
 
@@ -725,7 +732,7 @@ def delay_line_push(dl, t_send, seq, payload_row, base_delay, size_bytes, nm, rn
     return k
 
 
-@njit(_nrt=False)
+@njit(_nrt=False, inline="always")
 def delay_line_pop(dl, t_now, out_seq, out_payload, out_release, max_n, out_flags):
     """Pop every copy with ``release <= t_now`` (at most ``max_n``), in (release, seq) order.
 
@@ -750,7 +757,7 @@ def delay_line_pop(dl, t_now, out_seq, out_payload, out_release, max_n, out_flag
         for j in range(w):
             out_payload[n, j] = dl.payload[top, j]
         if from_ring:
-            meta[DLM_RING_HEAD] = (meta[DLM_RING_HEAD] + 1) % cap
+            meta[DLM_RING_HEAD] = _wrap(meta[DLM_RING_HEAD] + 1, cap)
             meta[DLM_RING_N] -= 1
         else:
             hn = meta[DLM_HEAP_N] - 1

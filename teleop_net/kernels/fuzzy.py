@@ -14,11 +14,12 @@ from ..jit import njit
 from .layout import N_MF
 
 
-@njit
+@njit(inline="always")
 def _tri_index(z, half_range):
     """Left membership index and weight of the right neighbour for z on the grid."""
-    step = 2.0 * half_range / (N_MF - 1)
-    s = (z + half_range) / step
+    # grid position (z + range) / step, step = 2 range / (N_MF - 1); the reciprocal does
+    # not depend on z, so no division sits on the chain from z to the rule weights
+    s = (z + half_range) * ((N_MF - 1) / (2.0 * half_range))
     if s <= 0.0:
         return 0, 0.0
     if s >= N_MF - 1:
@@ -27,7 +28,7 @@ def _tri_index(z, half_range):
     return i, s - i
 
 
-@njit
+@njit(inline="always")
 def fuzzy_basis_active(qd, q, qd_range, q_range, idx_out, w_out):
     """The (at most 4) active rules of s(Z) for one joint: rule indices and weights."""
     i, a = _tri_index(qd, qd_range)
@@ -42,7 +43,7 @@ def fuzzy_basis_active(qd, q, qd_range, q_range, idx_out, w_out):
     w_out[3] = a * c
 
 
-@njit
+@njit(inline="always")
 def fuzzy_output_and_update(theta_j, qd, q, qd_range, q_range, err, Lam, leak, theta_max,
                             dt, idx, w):
     """f^_j = theta_j^T s(Z_j) (57), then theta_j += dt Lambda s(Z_j) err (61)-(62).

@@ -451,7 +451,7 @@ def force_observer_step(fo_state, x, tau_motor, pp, dt, K_O, est_out, work):
                            math.cos(x[2]), tau_motor, pp, dt, K_O, est_out)
 
 
-@njit(_nrt=False)
+@njit(_nrt=False, inline="always")
 def force_observer_step_sc(fo_state, x, s2, c2, s3, c3, tau_motor, pp, dt, K_O, est_out):
     """:func:`force_observer_step` with the sines and cosines of x[1], x[2] given: the plant
     step has them at its end state (``plant.PS_END_TRIG`` of its scratch), which is the

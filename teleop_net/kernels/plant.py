@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from teleop_net.jit import njit
+from teleop_net.jit import model_kernel, njit
 
 # ---------------------------------------------------------------------------------------
 # Plant parameter layout (pp). Masses in kg, inertias in kg m^2, lengths in m (names as in
@@ -221,12 +221,57 @@ def sincos_shift(s0, c0, q0, d):
     return s0 + (c0 * sd + s0 * cm), c0 - (s0 * sd - c0 * cm)
 
 
+# Cody-Waite split of ln 2 (fdlibm's): n * LN2_HI is exact for the n used below (< 2^11).
+LN2_HI = 6.93147180369123816490e-01
+LN2_LO = 1.90821492927058770002e-10
+INV_LN2 = 1.44269504088896338700e00
+# Beyond this 2|x|, expm1(-2|x|) rounds to -1 and tanh|x| to 1 exactly (e^-40 = 4e-18).
+TANH_ONE_BEYOND = 40.0
+
+
+@njit(inline="always")
+def expm1_neg(y):
+    """expm1(-y) for 0 <= y <= TANH_ONE_BEYOND, inline (no libm call).
+
+    y = n ln2 + r with |r| <= ln2/2 (Cody-Waite), expm1(-r) by its Taylor series to r^13
+    (first omitted term r^14/14! <= 4.2e-18 at |r| = ln2/2, below 1/50 ulp of the result
+    there), evaluated by Estrin's scheme (short dependency chains), and
+    expm1(-y) = 2^-n expm1(-r) + (2^-n - 1) with 2^-n built exactly from the bits of n.
+    Agrees with libm's expm1 to ~1 ulp (tests/test_plant.py). Inline, so the three joints'
+    evaluations of an RK4 stage overlap instead of queueing behind three libm calls.
+    """
+    n = int(y * INV_LN2 + 0.5)
+    u = n * LN2_HI - y + n * LN2_LO          # -r
+    u2 = u * u
+    u4 = u2 * u2
+    # expm1(u) = u + u^2 T(u), T = 1/2! + u/3! + ... + u^11/13! by Estrin (the leading u
+    # is added last, so the result carries ~half an ulp of rounding)
+    b0 = (1.0 / 2.0 + u * (1.0 / 6.0)) + u2 * (1.0 / 24.0 + u * (1.0 / 120.0))
+    b1 = (1.0 / 720.0 + u * (1.0 / 5040.0)) + u2 * (1.0 / 40320.0 + u * (1.0 / 362880.0))
+    b2 = (1.0 / 3628800.0 + u * (1.0 / 39916800.0)) + u2 * (
+        1.0 / 479001600.0 + u * (1.0 / 6227020800.0))
+    em = u + u2 * (b0 + u4 * (b1 + u4 * b2))
+    if n == 0:
+        return em
+    # 2^-n exactly (0 < n <= 58): a product of the powers of two selected by n's bits
+    s = (0.5 if n & 1 else 1.0) * (0.25 if n & 2 else 1.0)
+    s *= (0.0625 if n & 4 else 1.0) * (0.00390625 if n & 8 else 1.0)
+    s *= (1.52587890625e-05 if n & 16 else 1.0) * (2.3283064365386963e-10 if n & 32 else 1.0)
+    return s * em + (s - 1.0)
+
+
 @njit(inline="always")
 def smooth_sign(x):
-    """tanh(x) through expm1: tanh|x| = -e/(e + 2), e = expm1(-2|x|) (one exp-class call
-    instead of libm tanh; same function, agrees with numpy.tanh to a few ulp; no overflow)."""
-    e = math.expm1(-2.0 * abs(x))
-    t = -e / (e + 2.0)
+    """tanh(x) as -e/(e + 2), e = expm1(-2|x|) (:func:`expm1_neg`, inline; 1 beyond
+    |x| = 20 where tanh rounds to 1); agrees with numpy.tanh to a few ulp, no overflow."""
+    y = 2.0 * abs(x)
+    if y > TANH_ONE_BEYOND:
+        t = 1.0
+    elif y != y:
+        return x
+    else:
+        e = expm1_neg(y)
+        t = -e / (e + 2.0)
     return t if x >= 0.0 else -t
 
 
@@ -571,7 +616,7 @@ def forward_dynamics(t, x, tau_motor, pp, ext_kind, ext_p, qdd_out, work, ext_ou
     qdd_out[2] = a2
 
 
-@njit(_nrt=False)
+@model_kernel
 def plant_step(t, x, tau_motor, pp, ext_kind, ext_p, dt, n_sub, work, ext_out):
     """Advance the plant state in place by one controller tick with RK4 substeps.
 
