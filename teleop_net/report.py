@@ -68,6 +68,13 @@ def _title(run: dict, what: str) -> str:
     return f"{what} — {' / '.join(bits)}" if bits else what
 
 
+def _finish(fig, run: dict, what: str, series: dict):
+    """Title a figure with what it shows and the run's configuration; lay it out."""
+    fig.suptitle(_title(run, what))
+    fig.tight_layout()
+    return fig, series
+
+
 def figure_position(run: dict):
     """(a) Position tracking per joint and the slave's errors against the PPC envelope.
 
@@ -108,9 +115,7 @@ def figure_position(run: dict):
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("t [s]")
     axes[-1, 1].set_xlabel("t [s]")
-    fig.suptitle(_title(run, "Position tracking (cf. seed Figs. 6, 9, 13, 16)"))
-    fig.tight_layout()
-    return fig, series
+    return _finish(fig, run, "Position tracking (cf. seed Figs. 6, 9, 13, 16)", series)
 
 
 def figure_torque(run: dict):
@@ -137,9 +142,7 @@ def figure_torque(run: dict):
         ax.legend(loc="upper right", fontsize=8, ncol=2)
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(_title(run, "Torque tracking (cf. seed Figs. 7, 10, 14, 17)"))
-    fig.tight_layout()
-    return fig, series
+    return _finish(fig, run, "Torque tracking (cf. seed Figs. 7, 10, 14, 17)", series)
 
 
 def figure_power(run: dict):
@@ -179,9 +182,8 @@ def figure_power(run: dict):
     axes[0, 0].set_ylabel("observed power [W-like]")
     axes[1, 0].set_ylabel("observed power [W-like]")
     axes[2, 0].set_ylabel("gain")
-    fig.suptitle(_title(run, "Observed power and passivity controllers (cf. seed Figs. 13, 16)"))
-    fig.tight_layout()
-    return fig, series
+    return _finish(fig, run, "Observed power and passivity controllers (cf. seed Figs. 13, 16)",
+                   series)
 
 
 def figure_fuzzy(run: dict):
@@ -204,9 +206,7 @@ def figure_fuzzy(run: dict):
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(_title(run, "Fuzzy logic controller outputs (cf. seed Figs. 11, 18)"))
-    fig.tight_layout()
-    return fig, series
+    return _finish(fig, run, "Fuzzy logic controller outputs (cf. seed Figs. 11, 18)", series)
 
 
 def figure_delays(run: dict):
@@ -241,9 +241,7 @@ def figure_delays(run: dict):
     ax.set_xlabel("t [s]")
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
-    fig.suptitle(_title(run, "Time delays and received-sample age"))
-    fig.tight_layout()
-    return fig, series
+    return _finish(fig, run, "Time delays and received-sample age", series)
 
 
 FIGURES = (

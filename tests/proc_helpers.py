@@ -38,3 +38,30 @@ def netns_unavailable() -> str | None:
 
 def sh(*cmd) -> None:
     subprocess.run(cmd, check=True, capture_output=True)
+
+
+TWO_HOST_IPS = ("10.200.0.1/24", "10.200.0.2/24")
+
+
+def two_host_netns(a: str, b: str, va: str, vb: str) -> None:
+    """Namespaces ``a``, ``b`` joined by the veth pair ``va``-``vb`` with the addresses
+    :data:`TWO_HOST_IPS` (the two test hosts of the ``two_host_*`` sites); undo with
+    :func:`netns_teardown`."""
+    sh("ip", "netns", "add", a)
+    sh("ip", "netns", "add", b)
+    sh("ip", "link", "add", va, "type", "veth", "peer", "name", vb)
+    sh("ip", "link", "set", va, "netns", a)
+    sh("ip", "link", "set", vb, "netns", b)
+    for ns, dev, ip in ((a, va, TWO_HOST_IPS[0]), (b, vb, TWO_HOST_IPS[1])):
+        sh("ip", "-n", ns, "addr", "add", ip, "dev", dev)
+        sh("ip", "-n", ns, "link", "set", dev, "up")
+        sh("ip", "-n", ns, "link", "set", "lo", "up")
+
+
+def netns_teardown(procs, *namespaces) -> None:
+    """Kill what is still running of ``procs``, then delete the namespaces (and their veth)."""
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+    for ns in namespaces:
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True)

@@ -23,7 +23,7 @@ from teleop_net.kernels.layout import R_Q
 from teleop_net.recording import as_plain, read_run
 from teleop_net.sim import make_experiment, run_experiment
 
-from proc_helpers import TN, netns_unavailable, run_cli, sh
+from proc_helpers import TN, netns_teardown, netns_unavailable, run_cli, two_host_netns
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parent.parent
@@ -160,15 +160,7 @@ async def test_two_network_namespaces(tmp_path):
     out_dir = tmp_path / run_id
     procs = []
     try:
-        sh("ip", "netns", "add", a)
-        sh("ip", "netns", "add", b)
-        sh("ip", "link", "add", va, "type", "veth", "peer", "name", vb)
-        sh("ip", "link", "set", va, "netns", a)
-        sh("ip", "link", "set", vb, "netns", b)
-        for ns, dev, ip in ((a, va, "10.200.0.1/24"), (b, vb, "10.200.0.2/24")):
-            sh("ip", "-n", ns, "addr", "add", ip, "dev", dev)
-            sh("ip", "-n", ns, "link", "set", dev, "up")
-            sh("ip", "-n", ns, "link", "set", "lo", "up")
+        two_host_netns(a, b, va, vb)
         common = ["--run-id", run_id, "--out", str(out_dir), "--duration", "3", "--no-fifo"]
         site_m = str(REPO / "sites" / "two_host_master.toml")
         site_s = str(REPO / "sites" / "two_host_slave.toml")
@@ -210,8 +202,4 @@ async def test_two_network_namespaces(tmp_path):
         slave = np.load(out_dir / "slave.npy")
         assert np.isfinite(slave["qr0"][500:]).all()       # samples crossed the veth
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-        for ns in (a, b):
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        netns_teardown(procs, a, b)

@@ -32,7 +32,7 @@ import pytest
 from teleop_net import config
 from teleop_net.errors import InputError
 
-from proc_helpers import netns_unavailable, sh
+from proc_helpers import netns_teardown, netns_unavailable, two_host_netns
 
 TN = [sys.executable, "-m", "teleop_net.cli"]
 REPO = Path(__file__).resolve().parent.parent
@@ -368,15 +368,7 @@ def tls_run(tmp_path_factory):
     procs = []
     t_begin = time.monotonic()
     try:
-        sh("ip", "netns", "add", a)
-        sh("ip", "netns", "add", b)
-        sh("ip", "link", "add", va, "type", "veth", "peer", "name", vb)
-        sh("ip", "link", "set", va, "netns", a)
-        sh("ip", "link", "set", vb, "netns", b)
-        for ns, dev, ip in ((a, va, "10.200.0.1/24"), (b, vb, "10.200.0.2/24")):
-            sh("ip", "-n", ns, "addr", "add", ip, "dev", dev)
-            sh("ip", "-n", ns, "link", "set", dev, "up")
-            sh("ip", "-n", ns, "link", "set", "lo", "up")
+        two_host_netns(a, b, va, vb)
         duration = 6
         common = ["--run-id", run_id, "--out", str(out_dir), "--duration", str(duration),
                   "--no-fifo"]
@@ -436,11 +428,7 @@ def tls_run(tmp_path_factory):
         res["outsider"] = last_json(out["outsider"][1])
         yield res
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-        for ns in (a, b):
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        netns_teardown(procs, a, b)
 
 
 @pytest.mark.slow

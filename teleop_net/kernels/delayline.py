@@ -414,6 +414,362 @@ def jitter_delay(mu, sigma, dist, corr, rng, ps):
     return mu + sigma * dist_value(u, dist)
 
 
+@njit(inline="always")
+def _base_delay(nm, t_arr, d_arr, t, lo):
+    """(base delay at ``t``, profile interval used). ``lo`` is a guess of the interval
+    (``t_arr[lo] <= t < t_arr[lo + 1]``): tried, then its successor, else bisection; -1
+    for no guess. Outside the profile's span the end values hold and ``lo`` is returned
+    as given. The interval is unique, so the result does not depend on the guess."""
+    d = nm[NM_DELAY]
+    n = t_arr.shape[0]
+    if n == 0:
+        return d, lo
+    if t <= t_arr[0]:
+        return d + d_arr[0], lo
+    if t >= t_arr[n - 1]:
+        return d + d_arr[n - 1], lo
+    if lo < 0 or lo > n - 2 or not (t_arr[lo] <= t):
+        lo = -1
+    elif not (t < t_arr[lo + 1]):
+        lo += 1
+        if lo > n - 2 or not (t < t_arr[lo + 1]):
+            lo = -1
+    if lo < 0:
+        lo = 0
+        hi = n - 1
+        while hi - lo > 1:
+            mid = (lo + hi) >> 1
+            if t_arr[mid] <= t:
+                lo = mid
+            else:
+                hi = mid
+    hi = lo + 1
+    w = (t - t_arr[lo]) / (t_arr[hi] - t_arr[lo])
+    return d + d_arr[lo] + w * (d_arr[hi] - d_arr[lo]), lo
+
+
+@njit(_nrt=False)
+def base_delay_at(nm, t_arr, d_arr, t):
+    """Base delay of a packet sent at ``t`` [s]: ``nm[NM_DELAY]`` plus the profile, if any
+    (linear between its points, the end values beyond them).
+
+    An empty ``t_arr`` means "no profile". This is what the sim and the link pass as
+    ``base_delay`` to :func:`delay_line_push`.
+    """
+    return _base_delay(nm, t_arr, d_arr, t, -1)[0]
+
+
+@njit(_nrt=False)
+def base_delay_at_cursor(nm, t_arr, d_arr, t, cursor):
+    """:func:`base_delay_at` for a caller whose ``t`` mostly advances by a little: the
+    interval found last time (``cursor[0]``, int64) is tried first, then its successor,
+    before the bisection; bit-identical to :func:`base_delay_at`.
+    """
+    d, lo = _base_delay(nm, t_arr, d_arr, t, cursor[0])
+    cursor[0] = lo
+    return d
+
+
+# --------------------------------------------------------------------------- plan state
+PS_LAST_RELEASE = 0  # release time of the previous (non-immediate) copy [s]; -inf at start
+PS_GE_BAD = 1  # Gilbert-Elliott state: 0 good, 1 bad
+PS_JITTER_MEM = 2  # correlated-random memories (netem's crndstate.last), uniforms in [0, 1)
+PS_LOSS_MEM = 3
+PS_DUP_MEM = 4
+PS_REORDER_MEM = 5
+PS_CORRUPT_MEM = 6
+PS_REORDER_COUNTER = 7  # netem's q->counter
+PS_QLEN = 8  # queue length seen by the plan (set by delay_line_push)
+PS_QCAP = 9  # queue capacity (set by delay_line_push); inf for a bare plan
+PS_SIZE = 10
+
+# --------------------------------------------------------------------------- plan output
+PL_RELEASE = 0  # release time [s] (inf if dropped)
+PL_DUE = 1  # s + d before the order policy / rate [s] (inf if dropped)
+PL_FLAGS = 2  # FLAG_* bits
+PL_SIZE = 3
+
+FLAG_LOST = 1  # dropped by the loss model
+FLAG_OVERFLOW = 2  # dropped: queue at its limit
+FLAG_CORRUPT = 4  # delivered with one bit flipped (sim: receiver drops it)
+FLAG_DUPLICATE = 8  # the extra copy made by 'duplicate'
+FLAG_IMMEDIATE = 16  # sent at once by netem's 'reorder'
+
+# --------------------------------------------------------------------------- counters
+DL_SENT = 0  # push calls
+DL_DELIVERED = 1  # copies popped
+DL_LOST = 2  # copies dropped by the loss model
+DL_DUPLICATED = 3  # extra copies made
+DL_REORDERED = 4  # popped with a seq lower than one already popped
+DL_CORRUPTED = 5  # copies enqueued with FLAG_CORRUPT
+DL_OVERFLOW = 6  # copies dropped at the limit/capacity
+DL_IMMEDIATE = 7  # copies sent at once by 'reorder'
+DL_SIZE = 8
+DL_NAMES = ("sent", "delivered", "lost", "duplicated", "reordered", "corrupted", "overflow", "immediate")
+
+# delay line bookkeeping (meta, int64)
+DLM_COUNT = 0  # copies queued (ring + heap)
+DLM_STAMP = 1  # insertion counter (final tie-break)
+DLM_MAXSEQ = 2  # highest seq popped so far
+DLM_HAS_MAXSEQ = 3  # 0 until the first pop
+DLM_HEAP_N = 4  # copies in the heap lane
+DLM_RING_HEAD = 5  # index in ``ring`` of the oldest ring copy
+DLM_RING_N = 6  # copies in the ring lane
+DLM_SIZE = 7
+
+DelayLine = namedtuple(
+    "DelayLine",
+    ["release", "seq", "stamp", "flags", "payload", "heap", "free", "meta", "counters", "plan",
+     "ring"],
+)
+DelayLine.__doc__ = """Delay line state (all numpy arrays; made by :func:`make_delay_line`).
+
+release : float64[cap]      release time of the copy in each slot [s]
+seq : int64[cap]            sequence number per slot
+stamp : int64[cap]          insertion order per slot (tie-break after seq)
+flags : int64[cap]          FLAG_* bits per slot
+payload : float64[cap, w]   payload rows
+heap : int64[cap]           binary min-heap of slot indices, keyed by (release, seq, stamp)
+free : int64[cap]           stack of free slots: free[0 : cap - count]
+meta : int64[DLM_SIZE]      DLM_COUNT, DLM_STAMP, DLM_MAXSEQ, DLM_HAS_MAXSEQ, DLM_HEAP_N,
+                            DLM_RING_HEAD, DLM_RING_N
+counters : int64[DL_SIZE]   DL_* counters
+plan : float64[2, PL_SIZE]  scratch for plan_packet (no allocation per packet)
+ring : int64[cap]           circular FIFO of slot indices in increasing key order
+"""
+
+
+def make_delay_line(capacity: int, payload_width: int = 1) -> DelayLine:
+    """Allocate an empty delay line for ``capacity`` copies of ``payload_width`` floats."""
+    capacity = int(capacity)
+    payload_width = int(payload_width)
+    if capacity < 1:
+        raise ValueError(f"capacity must be >= 1, got {capacity}")
+    if payload_width < 1:
+        raise ValueError(f"payload_width must be >= 1, got {payload_width}")
+    return DelayLine(
+        release=np.full(capacity, np.inf),
+        seq=np.zeros(capacity, np.int64),
+        stamp=np.zeros(capacity, np.int64),
+        flags=np.zeros(capacity, np.int64),
+        payload=np.zeros((capacity, payload_width)),
+        heap=np.zeros(capacity, np.int64),
+        free=np.arange(capacity - 1, -1, -1, dtype=np.int64),  # pop from the end: slot 0 first
+        meta=np.zeros(DLM_SIZE, np.int64),
+        counters=np.zeros(DL_SIZE, np.int64),
+        plan=np.zeros((2, PL_SIZE)),
+        ring=np.zeros(capacity, np.int64),
+    )
+
+
+def queue_capacity(rate_hz: float, max_delay_s: float, dup_p: float = 0.0, jitter_s: float = 0.0) -> int:
+    """Capacity for a stream of ``rate_hz`` packets/s with delays up to ``max_delay_s``.
+
+    A copy stays at most ``max_delay + 4 jitter`` (jitter is clipped at 4 sigma) in the line
+    (FIFO holds a packet no longer than its predecessor's due time, which is within the same
+    bound; a ``rate`` below the send rate grows the queue without bound: the limit and
+    overflow counter handle that). Margin 25 % + 16. Example: 1 kHz, 2 s -> 2516; 1 kHz,
+    3 s (sharp_varying's maximum) -> 3766.
+    """
+    hold = max_delay_s + 4.0 * jitter_s
+    return int(math.ceil(rate_hz * hold * (1.0 + dup_p) * 1.25)) + 16
+
+
+def make_plan_state() -> np.ndarray:
+    """A fresh plan state (float64[PS_SIZE])."""
+    ps = np.zeros(PS_SIZE)
+    ps[PS_LAST_RELEASE] = -np.inf
+    ps[PS_QCAP] = np.inf
+    return ps
+
+
+def make_netem_params(delay=0.0, jitter=0.0, jitter_corr=0.0, dist="uniform", loss=0.0, loss_corr=0.0,
+                      ge_p=0.0, ge_r=1.0, ge_1h=1.0, ge_1k=0.0, gemodel=False, dup=0.0, dup_corr=0.0,
+                      reorder=0.0, reorder_corr=0.0, reorder_gap=None, corrupt=0.0, corrupt_corr=0.0,
+                      rate_Bps=0.0, limit=0, order="fifo") -> np.ndarray:
+    """The flat ``float64[NM_SIZE]`` netem parameter array (SI units, probabilities in [0, 1]).
+
+    ``gemodel=True`` (or ``ge_p > 0``) selects Gilbert-Elliott loss (``ge_p``, ``ge_r``,
+    ``ge_1h``, ``ge_1k`` as netem's ``loss gemodel p r 1-h 1-k``); else ``loss > 0`` selects
+    random loss. ``dist``/``order`` take a name or a code. ``reorder_gap`` defaults to 1
+    when ``reorder > 0`` (as tc does).
+    """
+    nm = np.zeros(NM_SIZE)
+    if isinstance(dist, str):
+        if dist not in DIST_NAMES:
+            raise ValueError(f"dist must be one of {DIST_NAMES}, got {dist!r}")
+        dist = DIST_NAMES.index(dist)
+    if isinstance(order, str):
+        if order not in ORDER_NAMES:
+            raise ValueError(f"order must be one of {ORDER_NAMES}, got {order!r}")
+        order = ORDER_NAMES.index(order)
+    probs = dict(jitter_corr=jitter_corr, loss=loss, loss_corr=loss_corr, ge_p=ge_p, ge_r=ge_r, ge_1h=ge_1h,
+                 ge_1k=ge_1k, dup=dup, dup_corr=dup_corr, reorder=reorder, reorder_corr=reorder_corr,
+                 corrupt=corrupt, corrupt_corr=corrupt_corr)
+    for k, v in probs.items():
+        if not (0.0 <= float(v) <= 1.0):
+            raise ValueError(f"{k} must be a probability in [0, 1], got {v!r}")
+    for k, v in dict(delay=delay, jitter=jitter, rate_Bps=rate_Bps, limit=limit).items():
+        if not (float(v) >= 0.0 and math.isfinite(float(v))):
+            raise ValueError(f"{k} must be finite and >= 0, got {v!r}")
+    use_ge = bool(gemodel) or ge_p > 0
+    if use_ge and loss > 0:
+        raise ValueError("give either random loss or gemodel loss, not both")
+    if reorder_gap is None:
+        reorder_gap = 1 if reorder > 0 else 0
+    nm[NM_DELAY] = delay
+    nm[NM_JITTER] = jitter
+    nm[NM_JITTER_CORR] = jitter_corr
+    nm[NM_DIST] = dist
+    nm[NM_LOSS_MODEL] = LOSS_GEMODEL if use_ge else (LOSS_RANDOM if loss > 0 else LOSS_NONE)
+    nm[NM_LOSS_P] = loss
+    nm[NM_LOSS_CORR] = loss_corr
+    nm[NM_GE_P] = ge_p
+    nm[NM_GE_R] = ge_r
+    nm[NM_GE_1H] = ge_1h
+    nm[NM_GE_1K] = ge_1k
+    nm[NM_DUP_P] = dup
+    nm[NM_DUP_CORR] = dup_corr
+    nm[NM_REORDER_P] = reorder
+    nm[NM_REORDER_CORR] = reorder_corr
+    nm[NM_REORDER_GAP] = reorder_gap
+    nm[NM_CORRUPT_P] = corrupt
+    nm[NM_CORRUPT_CORR] = corrupt_corr
+    nm[NM_RATE] = rate_Bps
+    nm[NM_LIMIT] = int(limit)
+    nm[NM_ORDER] = order
+    return nm
+
+
+def ge_stationary_loss(p: float, r: float, one_h: float, one_k: float) -> float:
+    """Average loss of the Gilbert-Elliott chain: ``pi_B (1-h) + (1 - pi_B)(1-k)``, ``pi_B = p/(p+r)``."""
+    if p + r == 0:
+        return one_k
+    pb = p / (p + r)
+    return pb * one_h + (1 - pb) * one_k
+
+
+# --------------------------------------------------------------------------- RNG
+_MASK64 = (1 << 64) - 1
+
+
+def _splitmix_py(x: int) -> int:
+    x = (x + 0x9E3779B97F4A7C15) & _MASK64
+    z = x
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+    return z ^ (z >> 31)
+
+
+def make_rng(seed: int, stream: int = 0) -> np.ndarray:
+    """A splitmix64 state ``uint64[1]`` from ``seed`` and a ``stream`` number (e.g. 0 = m2s, 1 = s2m)."""
+    s = _splitmix_py(_splitmix_py(int(seed) & _MASK64) ^ ((int(stream) * 0xD1B54A32D192ED03) & _MASK64))
+    return np.array([s], dtype=np.uint64)
+
+
+@njit(inline="always")
+def rng_next_u64(state):
+    """Next 64-bit output of splitmix64; advances ``state[0]``."""
+    z = state[0] + np.uint64(0x9E3779B97F4A7C15)
+    state[0] = z
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(inline="always")
+def rng_uniform(state):
+    """Uniform float in [0, 1) (53 bits)."""
+    return float(rng_next_u64(state) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@njit(_nrt=False)
+def rng_normal(state):
+    """Standard normal (Box-Muller, one of the pair)."""
+    u1 = 1.0 - rng_uniform(state)  # (0, 1]
+    u2 = rng_uniform(state)
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@njit(_nrt=False)
+def rng_below(state, n):
+    """Uniform integer in [0, n) (e.g. which byte/bit to corrupt)."""
+    k = int(rng_uniform(state) * n)
+    return k if k < n else n - 1
+
+
+@njit(inline="always")
+def crandom(state, corr, ps, slot):
+    """netem's ``get_crandom``: ``(1 - c) fresh + c last`` on the uniform; memory ``ps[slot]``."""
+    u = rng_uniform(state)
+    if corr > 0.0:
+        u = (1.0 - corr) * u + corr * ps[slot]
+        ps[slot] = u
+    return u
+
+
+@njit(_nrt=False)
+def ndtri(p):
+    """Inverse standard normal CDF (Acklam's rational approximation + one Halley step)."""
+    a0, a1, a2, a3, a4, a5 = (-3.969683028665376e01, 2.209460984245205e02, -2.759285104469687e02,
+                              1.383577518672690e02, -3.066479806614716e01, 2.506628277459239e00)
+    b0, b1, b2, b3, b4 = (-5.447609879822406e01, 1.615858368580409e02, -1.556989798598866e02,
+                          6.680131188771972e01, -1.328068155288572e01)
+    c0, c1, c2, c3, c4, c5 = (-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e00,
+                              -2.549732539343734e00, 4.374664141464968e00, 2.938163982698783e00)
+    d0, d1, d2, d3 = (7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e00,
+                      3.754408661907416e00)
+    if p <= 0.0:
+        return -np.inf
+    if p >= 1.0:
+        return np.inf
+    plow = 0.02425
+    if p < plow:
+        q = math.sqrt(-2.0 * math.log(p))
+        x = (((((c0 * q + c1) * q + c2) * q + c3) * q + c4) * q + c5) / \
+            ((((d0 * q + d1) * q + d2) * q + d3) * q + 1.0)
+    elif p > 1.0 - plow:
+        q = math.sqrt(-2.0 * math.log(1.0 - p))
+        x = -(((((c0 * q + c1) * q + c2) * q + c3) * q + c4) * q + c5) / \
+            ((((d0 * q + d1) * q + d2) * q + d3) * q + 1.0)
+    else:
+        q = p - 0.5
+        r = q * q
+        x = (((((a0 * r + a1) * r + a2) * r + a3) * r + a4) * r + a5) * q / \
+            (((((b0 * r + b1) * r + b2) * r + b3) * r + b4) * r + 1.0)
+    # one Halley step on erfc: full double precision
+    e = 0.5 * math.erfc(-x / math.sqrt(2.0)) - p
+    u = e * math.sqrt(2.0 * math.pi) * math.exp(0.5 * x * x)
+    return x - u / (1.0 + 0.5 * x * u)
+
+
+@njit(inline="always")
+def dist_value(u, dist):
+    """Standardized jitter value for a uniform ``u`` in [0, 1), clipped to [-4, 4] (netem's table range)."""
+    if dist == DIST_UNIFORM:
+        return 2.0 * u - 1.0
+    if dist == DIST_NORMAL:
+        x = ndtri(u)
+    elif dist == DIST_PARETO:
+        x = (4.0 / 3.0) * ((1.0 - u) ** (-1.0 / 3.0) - 1.5)
+    else:
+        x = 0.25 * ndtri(u) + 0.75 * (4.0 / 3.0) * ((1.0 - u) ** (-1.0 / 3.0) - 1.5)
+    if x > 4.0:
+        return 4.0
+    if x < -4.0:
+        return -4.0
+    return x
+
+
+@njit(inline="always")
+def jitter_delay(mu, sigma, dist, corr, rng, ps):
+    """netem's ``tabledist(mu, sigma, corr, dist)`` [s]; ``mu`` when ``sigma == 0`` (no draw)."""
+    if sigma == 0.0:
+        return mu
+    u = crandom(rng, corr, ps, PS_JITTER_MEM)
+    return mu + sigma * dist_value(u, dist)
+
+
 @njit(_nrt=False)
 def base_delay_at(nm, t_arr, d_arr, t):
     """Base delay of a packet sent at ``t`` [s]: ``nm[NM_DELAY]`` plus the profile, if any.
