@@ -68,6 +68,17 @@ def _title(run: dict, what: str) -> str:
     return f"{what} — {' / '.join(bits)}" if bits else what
 
 
+def _sides(run: dict):
+    """Master and slave recordings cut to a common length, their time axis, and a figure's
+    ``series`` dict started with it."""
+    m, s = run["master"], run["slave"]
+    n = min(len(m), len(s))
+    m, s = m[:n], s[:n]
+    t = m["t"]
+    series: dict[str, np.ndarray] = {"t": t}
+    return m, s, t, series
+
+
 def _finish(fig, run: dict, what: str, series: dict):
     """Title a figure with what it shows and the run's configuration; lay it out."""
     fig.suptitle(_title(run, what))
@@ -124,11 +135,7 @@ def figure_torque(run: dict):
     ``series`` keys: ``t``, ``tau_h{j}``, ``tau_e{j}``, ``tau_h_meas{j}``, ``tau_e_meas{j}``.
     """
     plt = _plt()
-    m, s = run["master"], run["slave"]
-    n = min(len(m), len(s))
-    m, s = m[:n], s[:n]
-    t = m["t"]
-    series: dict[str, np.ndarray] = {"t": t}
+    m, s, t, series = _sides(run)
     fig, axes = plt.subplots(3, 1, figsize=(12, 8), sharex=True, squeeze=False)
     for j in JOINTS:
         ax = axes[j, 0]
@@ -152,11 +159,7 @@ def figure_power(run: dict):
     ``P_m_star``, ``P_s``, ``P_s_star``, ``G_cm``, ``G_cs``, ``G_m``, ``G_s``.
     """
     plt = _plt()
-    m, s = run["master"], run["slave"]
-    n = min(len(m), len(s))
-    m, s = m[:n], s[:n]
-    t = m["t"]
-    series: dict[str, np.ndarray] = {"t": t}
+    m, s, t, series = _sides(run)
     fig, axes = plt.subplots(3, 2, figsize=(12, 8), sharex=True, squeeze=False)
     for col, (rec, cn, sn) in enumerate(((m, "cm", "m"), (s, "cs", "s"))):
         ax = axes[0, col]
@@ -192,11 +195,7 @@ def figure_fuzzy(run: dict):
     ``series`` keys: ``t``, ``f_m{j}``, ``f_s{j}``.
     """
     plt = _plt()
-    m, s = run["master"], run["slave"]
-    n = min(len(m), len(s))
-    m, s = m[:n], s[:n]
-    t = m["t"]
-    series: dict[str, np.ndarray] = {"t": t}
+    m, s, t, series = _sides(run)
     fig, axes = plt.subplots(2, 1, figsize=(12, 6), sharex=True, squeeze=False)
     for row, (rec, tag, name) in enumerate(((m, "m", "master"), (s, "s", "slave"))):
         ax = axes[row, 0]
