@@ -29,20 +29,29 @@ import time
 
 
 def _alias(tree: str, root: str) -> str:
-    """Copy ``tree/teleop_net`` to ``root/tn_<name>`` with its imports renamed."""
+    """Copy ``tree/teleop_net`` to ``root/tn_<name>`` with its imports renamed. A file whose
+    renamed text is already there is left untouched (same path and mtime, so numba's cache
+    of an unchanged tree is reused with ``--root``)."""
     name = "tn_" + re.sub(r"\W", "_", os.path.basename(os.path.abspath(tree)))
+    src_root = os.path.join(tree, "teleop_net")
     dst = os.path.join(root, name)
-    if not os.path.isdir(dst):
-        shutil.copytree(os.path.join(tree, "teleop_net"), dst,
-                        ignore=shutil.ignore_patterns("__pycache__"))
-        for dp, _, files in os.walk(dst):
-            for f in files:
-                if f.endswith(".py"):
-                    p = os.path.join(dp, f)
-                    with open(p) as fh:
-                        text = fh.read()
-                    with open(p, "w") as fh:
-                        fh.write(text.replace("teleop_net", name))
+    for dp, dirs, files in os.walk(src_root):
+        dirs[:] = [d for d in dirs if d != "__pycache__"]
+        out_dir = os.path.join(dst, os.path.relpath(dp, src_root))
+        os.makedirs(out_dir, exist_ok=True)
+        for f in files:
+            out = os.path.join(out_dir, f)
+            if not f.endswith(".py"):       # data files (shipped profiles, configs)
+                shutil.copy2(os.path.join(dp, f), out)
+                continue
+            with open(os.path.join(dp, f)) as fh:
+                text = fh.read().replace("teleop_net", name)
+            if os.path.exists(out):
+                with open(out) as fh:
+                    if fh.read() == text:
+                        continue
+            with open(out, "w") as fh:
+                fh.write(text)
     return name
 
 
@@ -51,8 +60,11 @@ def main(argv=None) -> int:
     ap.add_argument("trees", nargs="+", help="DIR[:controller spec]")
     ap.add_argument("--duration", type=float, default=30.0, help="simulated s per run")
     ap.add_argument("--rounds", type=int, default=10)
+    ap.add_argument("--root", help="keep the renamed copies (and their numba caches) here "
+                    "across runs; default: a fresh temporary folder (cold compiles)")
     args = ap.parse_args(argv)
-    root = tempfile.mkdtemp(prefix="tn-ab-")
+    root = args.root or tempfile.mkdtemp(prefix="tn-ab-")
+    os.makedirs(root, exist_ok=True)
     sys.path.insert(0, root)
     runs = []
     for arg in args.trees:

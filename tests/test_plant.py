@@ -466,3 +466,35 @@ def test_lockstep_matches_previous_implementation_over_a_short_horizon():
         res = sim.run_experiment(sim.make_experiment("proposed", "slow_varying", scen, 1.0, 0))
         np.testing.assert_allclose(res.rec_m[999, R_Q:R_QD + 3], xm, rtol=0, atol=1e-14)
         np.testing.assert_allclose(res.rec_s[999, R_Q:R_QD + 3], xs, rtol=0, atol=1e-14)
+
+
+def test_float_bit_casts_equal_numpy_views():
+    """plant.f64_bits / f64_from_bits (the LLVM bitcasts behind expm1_neg's 2^-n) are
+    numpy's int64/float64 views of the same 8 bytes, both ways, for ordinary, subnormal,
+    signed-zero and infinite values."""
+    from numba import njit as _njit
+
+    @_njit
+    def to_bits(a, out):
+        for i in range(a.shape[0]):
+            out[i] = P.f64_bits(a[i])
+
+    @_njit
+    def from_bits(b, out):
+        for i in range(b.shape[0]):
+            out[i] = P.f64_from_bits(b[i])
+
+    rng = np.random.default_rng(7)
+    a = np.concatenate([rng.normal(0.0, 1e3, 1000), [0.0, -0.0, 5e-324, -2.5e-310, np.inf,
+                                                     -np.inf, 1.0, 2.0 ** -58]])
+    bits = np.empty(a.shape, np.int64)
+    to_bits(a, bits)
+    np.testing.assert_array_equal(bits, a.view(np.int64))
+    back = np.empty_like(a)
+    from_bits(bits, back)
+    np.testing.assert_array_equal(back.view(np.int64), a.view(np.int64))
+    # the exponent construction expm1_neg uses: 2^-n for every n it can meet
+    n = np.arange(0, 60, dtype=np.int64)
+    out = np.empty(n.shape)
+    from_bits((1023 - n) << 52, out)
+    np.testing.assert_array_equal(out, 2.0 ** -n.astype(float))

@@ -22,8 +22,13 @@ below; :func:`teleop_net.robots.make_plant_params` fills it.
 from __future__ import annotations
 
 import math
+import struct
 
+import numba
 import numpy as np
+from llvmlite import ir as llvm_ir
+from numba import types
+from numba.extending import intrinsic
 
 from teleop_net.jit import model_kernel, njit
 
@@ -229,6 +234,37 @@ INV_LN2 = 1.44269504088896338700e00
 TANH_ONE_BEYOND = 40.0
 
 
+# The bits of a float64 as an int64 and back (a register move, no conversion): LLVM
+# ``bitcast``. Plain Python under NUMBA_DISABLE_JIT.
+if numba.config.DISABLE_JIT:
+    def f64_bits(x):
+        """The IEEE-754 bits of float x as an int."""
+        return struct.unpack("<q", struct.pack("<d", x))[0]
+
+    def f64_from_bits(i):
+        """The float whose IEEE-754 bits are the int i."""
+        return struct.unpack("<d", struct.pack("<q", i))[0]
+else:
+    @intrinsic
+    def f64_bits(typingctx, x):
+        """The IEEE-754 bits of float64 x as an int64 (LLVM bitcast)."""
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], llvm_ir.IntType(64))
+        return types.int64(types.float64), codegen
+
+    @intrinsic
+    def f64_from_bits(typingctx, i):
+        """The float64 whose IEEE-754 bits are the int64 i (LLVM bitcast)."""
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], llvm_ir.DoubleType())
+        return types.float64(types.int64), codegen
+
+
+# 1.5 * 2^52: y + ROUND_SHIFT rounds y (|y| < 2^51) to an integer n, which then sits in
+# the low bits of the sum's significand (bits(sum) - bits(ROUND_SHIFT) = n).
+ROUND_SHIFT = 6755399441055744.0
+
+
 @njit(inline="always")
 def expm1_neg(y):
     """expm1(-y) for 0 <= y <= TANH_ONE_BEYOND, inline (no libm call).
@@ -236,12 +272,15 @@ def expm1_neg(y):
     y = n ln2 + r with |r| <= ln2/2 (Cody-Waite), expm1(-r) by its Taylor series to r^13
     (first omitted term r^14/14! <= 4.2e-18 at |r| = ln2/2, below 1/50 ulp of the result
     there), evaluated by Estrin's scheme (short dependency chains), and
-    expm1(-y) = 2^-n expm1(-r) + (2^-n - 1) with 2^-n built exactly from the bits of n.
+    expm1(-y) = 2^-n expm1(-r) + (2^-n - 1) with 2^-n exact from its exponent bits.
+    n comes from the rounding shift (:data:`ROUND_SHIFT`): no float-int conversion on the
+    chain, no branch (n = 0 gives 2^0 = 1 and em + 0 = em exactly).
     Agrees with libm's expm1 to ~1 ulp (tests/test_plant.py). Inline, so the three joints'
     evaluations of an RK4 stage overlap instead of queueing behind three libm calls.
     """
-    n = int(y * INV_LN2 + 0.5)
-    u = n * LN2_HI - y + n * LN2_LO          # -r
+    tn = y * INV_LN2 + ROUND_SHIFT
+    nf = tn - ROUND_SHIFT                    # n, exactly (0 <= n <= 58)
+    u = nf * LN2_HI - y + nf * LN2_LO        # -r
     u2 = u * u
     u4 = u2 * u2
     # expm1(u) = u + u^2 T(u), T = 1/2! + u/3! + ... + u^11/13! by Estrin (the leading u
@@ -251,12 +290,8 @@ def expm1_neg(y):
     b2 = (1.0 / 3628800.0 + u * (1.0 / 39916800.0)) + u2 * (
         1.0 / 479001600.0 + u * (1.0 / 6227020800.0))
     em = u + u2 * (b0 + u4 * (b1 + u4 * b2))
-    if n == 0:
-        return em
-    # 2^-n exactly (0 < n <= 58): a product of the powers of two selected by n's bits
-    s = (0.5 if n & 1 else 1.0) * (0.25 if n & 2 else 1.0)
-    s *= (0.0625 if n & 4 else 1.0) * (0.00390625 if n & 8 else 1.0)
-    s *= (1.52587890625e-05 if n & 16 else 1.0) * (2.3283064365386963e-10 if n & 32 else 1.0)
+    # 2^-n exactly: biased exponent 1023 - n, zero significand
+    s = f64_from_bits((1023 - (f64_bits(tn) - f64_bits(ROUND_SHIFT))) << 52)
     return s * em + (s - 1.0)
 
 
