@@ -297,16 +297,16 @@ def expm1_neg(y):
 
 @njit(inline="always")
 def smooth_sign(x):
-    """tanh(x) as -e/(e + 2), e = expm1(-2|x|) (:func:`expm1_neg`, inline; 1 beyond
-    |x| = 20 where tanh rounds to 1); agrees with numpy.tanh to a few ulp, no overflow."""
+    """tanh(x) as -e/(e + 2), e = expm1(-2|x|) (:func:`expm1_neg`, inline; 2|x| clamped at
+    TANH_ONE_BEYOND, where tanh rounds to 1); agrees with numpy.tanh to a few ulp, exactly
+    +-1 beyond |x| = 20, no overflow."""
     y = 2.0 * abs(x)
-    if y > TANH_ONE_BEYOND:
-        t = 1.0
-    elif y != y:
+    if y != y:
         return x
-    else:
-        e = expm1_neg(y)
-        t = -e / (e + 2.0)
+    # beyond TANH_ONE_BEYOND the formula itself rounds to exactly 1 (e = -1 + 2^-58 1.22
+    # rounds to -1): a clamp instead of a branch that flips as |q'| crosses 20 v0
+    e = expm1_neg(y if y < TANH_ONE_BEYOND else TANH_ONE_BEYOND)
+    t = -e / (e + 2.0)
     return t if x >= 0.0 else -t
 
 
