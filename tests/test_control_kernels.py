@@ -128,17 +128,15 @@ def test_fuzzy_basis_equals_full_reference_and_update_follows_61():
         theta = rng.normal(size=N_RULES)
         before = theta.copy()
         err, lam, dt = rng.normal(), 0.2, 1e-3
-        f = fuzzy.fuzzy_output_and_update(theta, qd, q, 3.0, 1.5, err, lam, 0.0, 1e9, dt, idx, w)
+        f = fuzzy.fuzzy_output_and_update(theta, qd, q, 3.0, 1.5, err, lam, 0.0, 1e9, dt)
         assert f == pytest.approx(before @ s, rel=1e-12, abs=1e-12)                # (57)
         assert np.allclose(theta, before + dt * lam * s * err, atol=1e-14)          # (61)
 
 
 def test_fuzzy_projection_bounds_weights():
     theta = np.zeros(N_RULES)
-    idx = np.zeros(4, dtype=np.int64)
-    w = np.zeros(4)
     for _ in range(10000):
-        fuzzy.fuzzy_output_and_update(theta, 0.1, 0.2, 3.0, 1.5, 1e3, 1.0, 0.0, 5.0, 1e-3, idx, w)
+        fuzzy.fuzzy_output_and_update(theta, 0.1, 0.2, 3.0, 1.5, 1e3, 1.0, 0.0, 5.0, 1e-3)
     assert np.max(np.abs(theta)) <= 5.0 and np.max(theta) == 5.0
 
 

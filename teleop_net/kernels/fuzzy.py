@@ -29,34 +29,38 @@ def _tri_index(z, half_range):
 
 
 @njit(inline="always")
-def fuzzy_basis_active(qd, q, qd_range, q_range, idx_out, w_out):
-    """The (at most 4) active rules of s(Z) for one joint: rule indices and weights."""
+def fuzzy_rules(qd, q, qd_range, q_range):
+    """The (at most 4) active rules of s(Z) for one joint: (rule indices), (weights), as
+    tuples (registers, not memory: the rule index feeds the weight loads directly)."""
     i, a = _tri_index(qd, qd_range)
     k, c = _tri_index(q, q_range)
-    idx_out[0] = i * N_MF + k
-    w_out[0] = (1.0 - a) * (1.0 - c)
-    idx_out[1] = i * N_MF + k + 1
-    w_out[1] = (1.0 - a) * c
-    idx_out[2] = (i + 1) * N_MF + k
-    w_out[2] = a * (1.0 - c)
-    idx_out[3] = (i + 1) * N_MF + k + 1
-    w_out[3] = a * c
+    r = i * N_MF + k
+    return ((r, r + 1, r + N_MF, r + N_MF + 1),
+            ((1.0 - a) * (1.0 - c), (1.0 - a) * c, a * (1.0 - c), a * c))
 
 
 @njit(inline="always")
-def fuzzy_output_and_update(theta_j, qd, q, qd_range, q_range, err, Lam, leak, theta_max,
-                            dt, idx, w):
+def fuzzy_basis_active(qd, q, qd_range, q_range, idx_out, w_out):
+    """:func:`fuzzy_rules` written into arrays: rule indices and weights."""
+    ids, ws = fuzzy_rules(qd, q, qd_range, q_range)
+    for n in range(4):
+        idx_out[n] = ids[n]
+        w_out[n] = ws[n]
+
+
+@njit(inline="always")
+def fuzzy_output_and_update(theta_j, qd, q, qd_range, q_range, err, Lam, leak, theta_max, dt):
     """f^_j = theta_j^T s(Z_j) (57), then theta_j += dt Lambda s(Z_j) err (61)-(62).
 
     ``err`` is r - r_remote_delayed (= -e). Returns f^_j before the update.
     """
-    fuzzy_basis_active(qd, q, qd_range, q_range, idx, w)
+    ids, ws = fuzzy_rules(qd, q, qd_range, q_range)
     f = 0.0
     for n in range(4):
-        f += theta_j[idx[n]] * w[n]
+        f += theta_j[ids[n]] * ws[n]
     for n in range(4):
-        k = idx[n]
-        th = theta_j[k] + dt * (Lam * w[n] * err - leak * theta_j[k])
+        k = ids[n]
+        th = theta_j[k] + dt * (Lam * ws[n] * err - leak * theta_j[k])
         if th > theta_max:
             th = theta_max
         elif th < -theta_max:

@@ -48,7 +48,7 @@ from .plant import PLANT_WORK_SIZE, PS_END_TRIG, gravity, plant_step, saturate_t
 from .ppc import performance_bound, ppc_output, ppc_slope_limit
 from .wave import decode_master, decode_slave, wave_backward, wave_forward
 
-SideState = namedtuple("SideState", "x fo fo_est cs theta work vec idx w4")
+SideState = namedtuple("SideState", "x fo fo_est cs theta work vec")
 """Mutable state of one side: plant x=[q, qd] (6), force observer, controller state
 (``CS_*``), fuzzy weights (3, N_RULES), scratch arrays."""
 
@@ -75,8 +75,6 @@ def make_side_state(x0, fo0, n_work: int = 0) -> SideState:
         theta=np.zeros((3, N_RULES)),
         work=np.zeros(max(PLANT_WORK_SIZE, n_work) + 64),
         vec=np.zeros((N_VEC, 3)),
-        idx=np.zeros(4, dtype=np.int64),
-        w4=np.zeros(4),
     )
 
 
@@ -340,7 +338,7 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
             if cp[CP_FUZZY_ON] > 0.0:
                 fz[j] = fuzzy_output_and_update(
                     st.theta[j], x[3 + j], x[j], cp[CP_QD_RANGE], cp[CP_Q_RANGE], -e[j],
-                    cp[CP_LAMBDA], cp[CP_LEAK], cp[CP_THETA_MAX], dt, st.idx, st.w4)
+                    cp[CP_LAMBDA], cp[CP_LEAK], cp[CP_THETA_MAX], dt)
 
         # ---- control law before the side's own passivity controller -----------------------
         # master: tau_pre = beta(r_s(t-T2) - r_m) - beta G_cm r_m + ppc - f^   (59)
