@@ -32,6 +32,9 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=400.0, help="simulated s of the profiled run")
     ap.add_argument("--controller", default="proposed")
     ap.add_argument("--freq", type=int, default=20000, help="perf sampling frequency [Hz]")
+    ap.add_argument("--annotate", metavar="NAME", help="also list the hottest instructions of "
+                    "the JIT function whose short name ends with NAME (e.g. plant_step)")
+    ap.add_argument("--top", type=int, default=60, help="instructions listed by --annotate")
     args = ap.parse_args(argv)
     tmp = tempfile.mkdtemp(prefix="tn-prof-")
     os.environ["TELEOP_NET_CACHE"] = os.path.join(tmp, "cache")   # cold: keep the modules
@@ -86,7 +89,44 @@ def main(argv=None) -> int:
     print("outside the JIT code (samples, % of the JIT samples):")
     for name, c in other.most_common(8):
         print(f"  {c:7d} {100.0 * c / max(n_jit, 1):6.1f} %  {name[:100]}")
+    if args.annotate:
+        _annotate(args.annotate, syms, jit, args.top, tmp)
     return 0
+
+
+def _annotate(name, syms, jit, top, tmp):
+    """Per-instruction samples of one JIT function: its code bytes are read from this
+    process's memory (up to the next symbol) and disassembled with objdump. With
+    cpu-clock sampling an instruction's count includes skid: samples pile up just after a
+    long-latency instruction (a division, a dependent load), which is what to look for."""
+    import ctypes
+
+    pick = [i for i, (_, n) in enumerate(syms) if _short(n).endswith(name)]
+    if not pick:
+        print(f"--annotate: no JIT function ending with {name}")
+        return
+    i = pick[0]
+    start = syms[i][0]
+    end = syms[i + 1][0] if i + 1 < len(syms) else start + 65536
+    code = ctypes.string_at(start, end - start)
+    path = os.path.join(tmp, "code.bin")
+    with open(path, "wb") as fh:
+        fh.write(code)
+    dis = subprocess.run(["objdump", "-D", "-b", "binary", "-m", "i386:x86-64",
+                          f"--adjust-vma={start:#x}", path], capture_output=True, text=True).stdout
+    text = {}
+    for line in dis.splitlines():
+        head, _, rest = line.partition(":")
+        try:
+            a = int(head.strip(), 16)
+        except ValueError:
+            continue
+        text[a] = rest.split("\t")[-1].strip()
+    counts = {a: c for a, c in jit.items() if start <= a < end}
+    total = sum(counts.values())
+    print(f"{_short(syms[i][1])}: {end - start} bytes, {total} samples; hottest instructions:")
+    for a, c in sorted(counts.items(), key=lambda kv: -kv[1])[:top]:
+        print(f"  {100.0 * c / max(total, 1):5.1f} %  {a - start:#7x}  {text.get(a, '?')}")
 
 
 def _short(mangled: str) -> str:
