@@ -125,8 +125,17 @@ def _annotate(name, syms, jit, top, tmp):
     counts = {a: c for a, c in jit.items() if start <= a < end}
     total = sum(counts.values())
     print(f"{_short(syms[i][1])}: {end - start} bytes, {total} samples; hottest instructions:")
-    for a, c in sorted(counts.items(), key=lambda kv: -kv[1])[:top]:
+    hot = sorted(counts.items(), key=lambda kv: -kv[1])
+    for a, c in hot[:top]:
         print(f"  {100.0 * c / max(total, 1):5.1f} %  {a - start:#7x}  {text.get(a, '?')}")
+    order = sorted(text)
+    print("the five hottest in context (samples per instruction):")
+    for a, _ in hot[:5]:
+        k = bisect.bisect_left(order, a)
+        for b in order[max(0, k - 12):k + 4]:
+            mark = ">" if b == a else " "
+            print(f"  {mark} {counts.get(b, 0):5d}  {b - start:#7x}  {text[b]}")
+        print()
 
 
 def _short(mangled: str) -> str:
