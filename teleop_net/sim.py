@@ -5,6 +5,11 @@ delay lines, master and slave each run :func:`~teleop_net.kernels.side.side_tick
 packets they send are pushed into the lines with the delay the profile gives at the send
 instant (the link process of the real-time runtime applies the same policy,
 :mod:`teleop_net.kernels.delayline`). Deterministic from the seed.
+
+When no packet can be due less than C ticks after it is sent (the smallest delay of the
+profile and netem, :func:`lockstep_chunk`), the loop runs the master for C ticks and then
+the slave for the same C ticks: the same run bit for bit, with one side's code and data
+hot in the caches and branch predictors at a time (BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -111,26 +116,95 @@ def _mark_corrupt(rx, n, flags):
             rx[i, PK_SEQ] = math.nan
 
 
+# Ticks per lockstep chunk at most (see _lockstep); 64 ticks of one side's recording rows
+# and state stay in L1/L2 cache.
+LOCKSTEP_CHUNK_MAX = 64
+
+
+@kernel(inline="always")
+def _side_step(k, dt, st, prm, rx_in, line_in, line_out, nm_out, pt, pT_out, size_bytes,
+               rng_out, plan_out, seq_buf, rel_buf, flag_buf, tx, rec, delays, col, cursor):
+    """One tick of one side in the lockstep loop: take what its incoming line releases by
+    t = k dt, run side_tick, and push the packet it sends into its outgoing line with the
+    delay the profile gives at the send instant (recorded in ``delays[k, col]``)."""
+    t = k * dt
+    n = dlk.delay_line_pop(line_in, t + RELEASE_EPS, seq_buf, rx_in, rel_buf, rx_in.shape[0],
+                           flag_buf)
+    _mark_corrupt(rx_in, n, flag_buf)
+    side_tick(t, st, prm, rx_in, n, tx, rec[k])
+    # netem 'delay' adds to the profile
+    T = dlk.base_delay_at_cursor(nm_out, pt, pT_out, t, cursor)
+    delays[k, col] = T
+    dlk.delay_line_push(line_out, t, int(tx[0]), tx, T, size_bytes, nm_out, rng_out, plan_out)
+
+
 @kernel
-def _lockstep(n_ticks, dt, m_st, m_prm, s_st, s_prm, pt, pT1, pT2, fwd, bwd, nm_f, nm_b,
-              rng_f, rng_b, plan_f, plan_b, size_bytes, rx_m, rx_s, seq_buf, rel_buf, flag_buf,
-              tx_m, tx_s, rec_m, rec_s, delays, cursor):
+def _lockstep(n_ticks, dt, chunk, m_st, m_prm, s_st, s_prm, pt, pT1, pT2, fwd, bwd, nm_f,
+              nm_b, rng_f, rng_b, plan_f, plan_b, size_bytes, rx_m, rx_s, seq_buf, rel_buf,
+              flag_buf, tx_m, tx_s, rec_m, rec_s, delays, cursor):
+    """The lockstep loop.
+
+    ``chunk`` = 1: every tick k, both lines release what is due at t = k dt, then master
+    and slave tick, then both push (the reference order). ``chunk`` = C > 1, allowed only
+    when no packet can be delivered less than C dt after it was sent (:func:`lockstep_chunk`):
+    the master runs C ticks, then the slave the same C ticks. The packets either side
+    sends within a chunk are due after the chunk ends, so every pop returns what the
+    reference order returns, every push sees the same line state and random draws, and
+    the run is the same bit for bit (tests/test_sim.py); one side's code and data stay
+    hot in the caches and branch predictors for C ticks instead of alternating each tick.
+    ``cursor`` holds the two directions' profile-interval guesses.
+    """
     max_rx = rx_m.shape[0]
-    for k in range(n_ticks):
-        t = k * dt
-        n_m = dlk.delay_line_pop(bwd, t + RELEASE_EPS, seq_buf, rx_m, rel_buf, max_rx, flag_buf)
-        _mark_corrupt(rx_m, n_m, flag_buf)
-        n_s = dlk.delay_line_pop(fwd, t + RELEASE_EPS, seq_buf, rx_s, rel_buf, max_rx, flag_buf)
-        _mark_corrupt(rx_s, n_s, flag_buf)
-        side_tick(t, m_st, m_prm, rx_m, n_m, tx_m, rec_m[k])
-        side_tick(t, s_st, s_prm, rx_s, n_s, tx_s, rec_s[k])
-        # netem 'delay' adds to the profile; both directions share the time grid pt
-        T1 = dlk.base_delay_at_cursor(nm_f, pt, pT1, t, cursor)
-        T2 = dlk.base_delay_at_cursor(nm_b, pt, pT2, t, cursor)
-        delays[k, 0] = T1
-        delays[k, 1] = T2
-        dlk.delay_line_push(fwd, t, int(tx_m[0]), tx_m, T1, size_bytes, nm_f, rng_f, plan_f)
-        dlk.delay_line_push(bwd, t, int(tx_s[0]), tx_s, T2, size_bytes, nm_b, rng_b, plan_b)
+    if chunk <= 1:
+        for k in range(n_ticks):
+            t = k * dt
+            n_m = dlk.delay_line_pop(bwd, t + RELEASE_EPS, seq_buf, rx_m, rel_buf, max_rx,
+                                     flag_buf)
+            _mark_corrupt(rx_m, n_m, flag_buf)
+            n_s = dlk.delay_line_pop(fwd, t + RELEASE_EPS, seq_buf, rx_s, rel_buf, max_rx,
+                                     flag_buf)
+            _mark_corrupt(rx_s, n_s, flag_buf)
+            side_tick(t, m_st, m_prm, rx_m, n_m, tx_m, rec_m[k])
+            side_tick(t, s_st, s_prm, rx_s, n_s, tx_s, rec_s[k])
+            # netem 'delay' adds to the profile; both directions share the time grid pt
+            T1 = dlk.base_delay_at_cursor(nm_f, pt, pT1, t, cursor[0:1])
+            T2 = dlk.base_delay_at_cursor(nm_b, pt, pT2, t, cursor[1:2])
+            delays[k, 0] = T1
+            delays[k, 1] = T2
+            dlk.delay_line_push(fwd, t, int(tx_m[0]), tx_m, T1, size_bytes, nm_f, rng_f, plan_f)
+            dlk.delay_line_push(bwd, t, int(tx_s[0]), tx_s, T2, size_bytes, nm_b, rng_b, plan_b)
+        return
+    k0 = 0
+    while k0 < n_ticks:
+        k1 = min(k0 + chunk, n_ticks)
+        for k in range(k0, k1):
+            _side_step(k, dt, m_st, m_prm, rx_m, bwd, fwd, nm_f, pt, pT1, size_bytes, rng_f,
+                       plan_f, seq_buf, rel_buf, flag_buf, tx_m, rec_m, delays, 0, cursor[0:1])
+        for k in range(k0, k1):
+            _side_step(k, dt, s_st, s_prm, rx_s, fwd, bwd, nm_b, pt, pT2, size_bytes, rng_b,
+                       plan_b, seq_buf, rel_buf, flag_buf, tx_s, rec_s, delays, 1, cursor[1:2])
+        k0 = k1
+
+
+def lockstep_chunk(dt: float, pT1: np.ndarray, pT2: np.ndarray, nm_f: np.ndarray,
+                   nm_b: np.ndarray) -> int:
+    """The largest chunk (ticks, <= LOCKSTEP_CHUNK_MAX) that :func:`_lockstep` may run one
+    side for before the other: C such that no packet can be due less than C dt after its
+    send instant in either direction, i.e. (C - 1) dt + RELEASE_EPS below the smallest
+    possible delay: the profile's minimum (piecewise linear: a vertex) plus netem's
+    ``delay`` minus its largest negative jitter (4 sigma: the distributions are clipped
+    at +-4). 1 (the reference order) when netem ``reorder`` can send a packet at once or
+    a netem ``limit`` makes drops depend on how full the line is at the push."""
+    lows = []
+    for pT, nm in ((pT1, nm_f), (pT2, nm_b)):
+        if nm[dlk.NM_REORDER_P] > 0.0 or nm[dlk.NM_LIMIT] > 0.0:
+            return 1
+        base = float(pT.min()) if len(pT) else 0.0
+        lows.append(base + float(nm[dlk.NM_DELAY]) - 4.0 * abs(float(nm[dlk.NM_JITTER])))
+    low = min(lows)
+    if not math.isfinite(low) or low <= 2 * RELEASE_EPS + dt:
+        return 1
+    return int(max(1, min(LOCKSTEP_CHUNK_MAX, math.floor((low - 2 * RELEASE_EPS) / dt))))
 
 
 @dataclass
@@ -158,7 +232,10 @@ def run_experiment(exp: Experiment) -> SimResult:
     max_delay = float(max(pT1.max(), pT2.max()))
     nm_f, nm_b = netem_params_for(exp)
     extra_delay = float(nm_f[dlk.NM_DELAY] + 4 * nm_f[dlk.NM_JITTER])
-    cap = dlk.queue_capacity(1.0 / exp.dt, max_delay + extra_delay + 0.1, float(nm_f[dlk.NM_DUP_P]))
+    chunk = lockstep_chunk(exp.dt, pT1, pT2, nm_f, nm_b)
+    # a chunk lets one side run up to chunk ticks ahead: room for those packets as well
+    cap = dlk.queue_capacity(1.0 / exp.dt, max_delay + extra_delay + 0.1 + chunk * exp.dt,
+                             float(nm_f[dlk.NM_DUP_P]))
     fwd = dlk.make_delay_line(cap, PK_WIDTH)
     bwd = dlk.make_delay_line(cap, PK_WIDTH)
     rng_f = dlk.make_rng(exp.seed * 2 + 1)
@@ -178,8 +255,8 @@ def run_experiment(exp: Experiment) -> SimResult:
     rec_m = _touched((n, REC_WIDTH))
     rec_s = _touched((n, REC_WIDTH))
     delays = _touched((n, 2))
-    cursor = np.zeros(1, dtype=np.int64)   # profile interval of the last tick (delay look-up)
-    _lockstep(n, exp.dt, master.state, master.params, slave.state, slave.params, pt, pT1, pT2,
+    cursor = np.zeros(2, dtype=np.int64)   # profile interval of the last look-up, per direction
+    _lockstep(n, exp.dt, chunk, master.state, master.params, slave.state, slave.params, pt, pT1, pT2,
               fwd, bwd, nm_f, nm_b, rng_f, rng_b, plan_f, plan_b, float(PACKET_BYTES),
               rx_m, rx_s, seq_buf, rel_buf, flag_buf, tx_m, tx_s, rec_m, rec_s, delays, cursor)
     q_ref = operator_reference(SCENARIOS[exp.scenario], n, exp.dt)

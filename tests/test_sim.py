@@ -128,3 +128,68 @@ def test_seeded_runs_reproduce():
     c = run_experiment(_exp("proposed", "slow_varying", duration=2.0, seed=4, netem=nm))
     assert np.array_equal(a.rec_s, b.rec_s, equal_nan=True)
     assert not np.array_equal(a.rec_s, c.rec_s, equal_nan=True)
+
+
+def _run_with_chunk(monkeypatch, exp, chunk):
+    from teleop_net import sim
+
+    if chunk is not None:
+        monkeypatch.setattr(sim, "lockstep_chunk", lambda *a: chunk)
+    res = run_experiment(exp)
+    monkeypatch.undo()
+    return res
+
+
+def _same_run(a, b):
+    return (np.array_equal(a.rec_m, b.rec_m, equal_nan=True)
+            and np.array_equal(a.rec_s, b.rec_s, equal_nan=True)
+            and np.array_equal(a.delays, b.delays) and a.counters == b.counters)
+
+
+@pytest.mark.parametrize("case", ["slow", "contact_jitter", "reorder_order_loss_dup", "5ms"])
+def test_chunked_lockstep_equals_reference_order(monkeypatch, case):
+    """The lockstep loop runs the master for C ticks, then the slave for the same C ticks,
+    when no packet can be due within C ticks of its send instant (sim.lockstep_chunk). The
+    run is then bit for bit the reference order (chunk 1: both sides every tick): every
+    recorded column, the delays, the link counters; with netem jitter, loss, duplicates,
+    corruption and overtaking (order=reorder), and at a 5 ms delay where C is small."""
+    from teleop_net import sim
+
+    nm = None
+    scen = "free"
+    prof = "slow_varying"
+    if case == "contact_jitter":
+        scen = "contact"
+        nm = dlk.make_netem_params(delay=0.01, jitter=0.03, dist="normal", corrupt=0.02)
+    elif case == "reorder_order_loss_dup":
+        prof = "sharp_varying"
+        nm = dlk.make_netem_params(jitter=0.05, loss=0.1, loss_corr=0.25, dup=0.1,
+                                   order="reorder")
+    elif case == "5ms":
+        prof = profiles.constant(0.005, 0.005, 10.0)
+    exp = _exp("proposed", prof, scen, duration=4.0, seed=5, netem=nm)
+    pt, pT1, pT2 = profiles.profile_arrays(exp.profile)
+    nm_f, nm_b = sim.netem_params_for(exp)
+    chunk = sim.lockstep_chunk(exp.dt, pT1, pT2, nm_f, nm_b)
+    assert chunk == (4 if case == "5ms" else sim.LOCKSTEP_CHUNK_MAX)
+    assert _same_run(_run_with_chunk(monkeypatch, exp, None), _run_with_chunk(monkeypatch, exp, 1))
+    if case == "5ms":
+        # the test can fail: a chunk longer than the delay misses packets due inside it
+        assert not _same_run(_run_with_chunk(monkeypatch, exp, 8),
+                             _run_with_chunk(monkeypatch, exp, 1))
+
+
+def test_lockstep_chunk_is_one_where_a_packet_can_be_due_at_once():
+    from teleop_net import sim
+
+    T = np.array([0.3, 0.5])
+    plain = dlk.make_netem_params()
+    assert sim.lockstep_chunk(1e-3, T, T, plain, plain) == sim.LOCKSTEP_CHUNK_MAX
+    # netem reorder sends some packets at once; a netem limit drops by queue length
+    for nm in (dlk.make_netem_params(reorder=0.01), dlk.make_netem_params(limit=500)):
+        assert sim.lockstep_chunk(1e-3, T, T, plain, nm) == 1
+    # jitter: 4 sigma below the smallest delay (0.3 - 4 * 0.07 = 20 ms -> 19 ticks)
+    nm = dlk.make_netem_params(jitter=0.07, dist="normal")
+    assert sim.lockstep_chunk(1e-3, T, T, nm, plain) == 19
+    assert sim.lockstep_chunk(1e-3, np.array([0.0, 0.5]), T, plain, plain) == 1
+    assert sim.lockstep_chunk(1e-3, np.array([]), np.array([]), plain, plain) == 1
