@@ -121,80 +121,63 @@ def _mark_corrupt(rx, n, flags):
 LOCKSTEP_CHUNK_MAX = 64
 
 
-@kernel(inline="always")
-def _side_step(k, dt, st, prm, rx_in, line_in, line_out, nm_out, pt, pT_out, size_bytes,
-               rng_out, plan_out, seq_buf, rel_buf, flag_buf, tx, rec, delays, col, cursor):
-    """One tick of one side in the lockstep loop: take what its incoming line releases by
-    t = k dt, run side_tick, and push the packet it sends into its outgoing line with the
-    delay the profile gives at the send instant (recorded in ``delays[k, col]``)."""
-    t = k * dt
-    n = dlk.delay_line_pop(line_in, t + RELEASE_EPS, seq_buf, rx_in, rel_buf, rx_in.shape[0],
-                           flag_buf)
-    _mark_corrupt(rx_in, n, flag_buf)
-    side_tick(t, st, prm, rx_in, n, tx, rec[k])
-    # netem 'delay' adds to the profile
-    T = dlk.base_delay_at_cursor(nm_out, pt, pT_out, t, cursor)
-    delays[k, col] = T
-    dlk.delay_line_push(line_out, t, int(tx[0]), tx, T, size_bytes, nm_out, rng_out, plan_out)
-
-
 @kernel
 def _lockstep(n_ticks, dt, chunk, m_st, m_prm, s_st, s_prm, pt, pT1, pT2, fwd, bwd, nm_f,
               nm_b, rng_f, rng_b, plan_f, plan_b, size_bytes, rx_m, rx_s, seq_buf, rel_buf,
-              flag_buf, tx_m, tx_s, rec_m, rec_s, delays, cursor):
-    """The lockstep loop.
+              flag_buf, tx_s, rec_m, rec_s, delays, cursor, tx_hold):
+    """The lockstep loop, in chunks of ``chunk`` ticks: the master's ticks of the chunk
+    (each takes what the backward line releases by t = k dt and runs side_tick; its packet
+    is held in ``tx_hold``), then the slave's ticks of the chunk (each takes what the
+    forward line releases, then the master's packet of that tick enters the forward line
+    with the delay at its send instant, then side_tick, then the slave's packet enters the
+    backward line).
 
-    ``chunk`` = 1: every tick k, both lines release what is due at t = k dt, then master
-    and slave tick, then both push (the reference order). ``chunk`` = C > 1, allowed only
-    when no packet can be delivered less than C dt after it was sent (:func:`lockstep_chunk`):
-    the master runs C ticks, then the slave the same C ticks. The packets either side
-    sends within a chunk are due after the chunk ends, so every pop returns what the
-    reference order returns, every push sees the same line state and random draws, and
-    the run is the same bit for bit (tests/test_sim.py); one side's code and data stay
-    hot in the caches and branch predictors for C ticks instead of alternating each tick.
+    With ``chunk`` = 1 this is the reference order of a tick (both lines release, both
+    sides tick, both push), and the forward line sees the same pops and pushes in the same
+    order for any chunk. The backward line does too when no packet can be due less than
+    ``chunk`` ticks after it was sent (:func:`lockstep_chunk`): the slave's packets of a
+    chunk are all due after it, so the master's pops are the same. Then the run is the
+    reference run bit for bit (tests/test_sim.py), with one side's code and data hot in
+    the caches and branch predictors for ``chunk`` ticks instead of alternating each tick.
     ``cursor`` holds the two directions' profile-interval guesses.
     """
     max_rx = rx_m.shape[0]
-    if chunk <= 1:
-        for k in range(n_ticks):
-            t = k * dt
-            n_m = dlk.delay_line_pop(bwd, t + RELEASE_EPS, seq_buf, rx_m, rel_buf, max_rx,
-                                     flag_buf)
-            _mark_corrupt(rx_m, n_m, flag_buf)
-            n_s = dlk.delay_line_pop(fwd, t + RELEASE_EPS, seq_buf, rx_s, rel_buf, max_rx,
-                                     flag_buf)
-            _mark_corrupt(rx_s, n_s, flag_buf)
-            side_tick(t, m_st, m_prm, rx_m, n_m, tx_m, rec_m[k])
-            side_tick(t, s_st, s_prm, rx_s, n_s, tx_s, rec_s[k])
-            # netem 'delay' adds to the profile; both directions share the time grid pt
-            T1 = dlk.base_delay_at_cursor(nm_f, pt, pT1, t, cursor[0:1])
-            T2 = dlk.base_delay_at_cursor(nm_b, pt, pT2, t, cursor[1:2])
-            delays[k, 0] = T1
-            delays[k, 1] = T2
-            dlk.delay_line_push(fwd, t, int(tx_m[0]), tx_m, T1, size_bytes, nm_f, rng_f, plan_f)
-            dlk.delay_line_push(bwd, t, int(tx_s[0]), tx_s, T2, size_bytes, nm_b, rng_b, plan_b)
-        return
     k0 = 0
     while k0 < n_ticks:
         k1 = min(k0 + chunk, n_ticks)
         for k in range(k0, k1):
-            _side_step(k, dt, m_st, m_prm, rx_m, bwd, fwd, nm_f, pt, pT1, size_bytes, rng_f,
-                       plan_f, seq_buf, rel_buf, flag_buf, tx_m, rec_m, delays, 0, cursor[0:1])
+            t = k * dt
+            n_m = dlk.delay_line_pop(bwd, t + RELEASE_EPS, seq_buf, rx_m, rel_buf, max_rx,
+                                     flag_buf)
+            _mark_corrupt(rx_m, n_m, flag_buf)
+            side_tick(t, m_st, m_prm, rx_m, n_m, tx_hold[k - k0], rec_m[k])
+            # netem 'delay' adds to the profile (delay at the send instant)
+            delays[k, 0] = dlk.base_delay_at_cursor(nm_f, pt, pT1, t, cursor[0:1])
         for k in range(k0, k1):
-            _side_step(k, dt, s_st, s_prm, rx_s, fwd, bwd, nm_b, pt, pT2, size_bytes, rng_b,
-                       plan_b, seq_buf, rel_buf, flag_buf, tx_s, rec_s, delays, 1, cursor[1:2])
+            t = k * dt
+            n_s = dlk.delay_line_pop(fwd, t + RELEASE_EPS, seq_buf, rx_s, rel_buf, max_rx,
+                                     flag_buf)
+            _mark_corrupt(rx_s, n_s, flag_buf)
+            tx = tx_hold[k - k0]
+            dlk.delay_line_push(fwd, t, int(tx[0]), tx, delays[k, 0], size_bytes, nm_f, rng_f,
+                                plan_f)
+            side_tick(t, s_st, s_prm, rx_s, n_s, tx_s, rec_s[k])
+            T2 = dlk.base_delay_at_cursor(nm_b, pt, pT2, t, cursor[1:2])
+            delays[k, 1] = T2
+            dlk.delay_line_push(bwd, t, int(tx_s[0]), tx_s, T2, size_bytes, nm_b, rng_b, plan_b)
         k0 = k1
 
 
 def lockstep_chunk(dt: float, pT1: np.ndarray, pT2: np.ndarray, nm_f: np.ndarray,
                    nm_b: np.ndarray) -> int:
-    """The largest chunk (ticks, <= LOCKSTEP_CHUNK_MAX) that :func:`_lockstep` may run one
-    side for before the other: C such that no packet can be due less than C dt after its
-    send instant in either direction, i.e. (C - 1) dt + RELEASE_EPS below the smallest
-    possible delay: the profile's minimum (piecewise linear: a vertex) plus netem's
-    ``delay`` minus its largest negative jitter (4 sigma: the distributions are clipped
-    at +-4). 1 (the reference order) when netem ``reorder`` can send a packet at once or
-    a netem ``limit`` makes drops depend on how full the line is at the push."""
+    """The largest chunk (ticks, <= LOCKSTEP_CHUNK_MAX) that :func:`_lockstep` may run the
+    master for before the slave: C such that no packet can be due less than C dt after its
+    send instant, i.e. (C - 1) dt + RELEASE_EPS below the smallest possible delay: the
+    profile's minimum (piecewise linear: a vertex) plus netem's ``delay`` minus its largest
+    negative jitter (4 sigma: the distributions are clipped at +-4). Both directions are
+    checked (the rule only needs the backward one; either may be the short one). 1 (the
+    reference order) when netem ``reorder`` can send a packet at once or a netem ``limit``
+    makes drops depend on how full the line is at the push."""
     lows = []
     for pT, nm in ((pT1, nm_f), (pT2, nm_b)):
         if nm[dlk.NM_REORDER_P] > 0.0 or nm[dlk.NM_LIMIT] > 0.0:
@@ -247,7 +230,6 @@ def run_experiment(exp: Experiment) -> SimResult:
     seq_buf = np.zeros(MAX_RX_PER_TICK, dtype=np.int64)
     rel_buf = np.zeros(MAX_RX_PER_TICK)
     flag_buf = np.zeros(MAX_RX_PER_TICK, dtype=np.int64)
-    tx_m = np.zeros(PK_WIDTH)
     tx_s = np.zeros(PK_WIDTH)
     # The outputs are written once per tick; allocated with np.zeros (calloc) their pages
     # would be mapped lazily, one page fault per 4 KiB on first write inside the loop
@@ -256,9 +238,10 @@ def run_experiment(exp: Experiment) -> SimResult:
     rec_s = _touched((n, REC_WIDTH))
     delays = _touched((n, 2))
     cursor = np.zeros(2, dtype=np.int64)   # profile interval of the last look-up, per direction
+    tx_hold = np.zeros((chunk, PK_WIDTH))  # the master's packets of a chunk, until pushed
     _lockstep(n, exp.dt, chunk, master.state, master.params, slave.state, slave.params, pt, pT1, pT2,
               fwd, bwd, nm_f, nm_b, rng_f, rng_b, plan_f, plan_b, float(PACKET_BYTES),
-              rx_m, rx_s, seq_buf, rel_buf, flag_buf, tx_m, tx_s, rec_m, rec_s, delays, cursor)
+              rx_m, rx_s, seq_buf, rel_buf, flag_buf, tx_s, rec_m, rec_s, delays, cursor, tx_hold)
     q_ref = operator_reference(SCENARIOS[exp.scenario], n, exp.dt)
     metrics = compute_metrics(rec_m, rec_s, delays, exp.dt, q_ref)
     counters = {"fwd": dlk.counters_dict(fwd), "bwd": dlk.counters_dict(bwd)}
