@@ -116,8 +116,8 @@ def _mark_corrupt(rx, n, flags):
             rx[i, PK_SEQ] = math.nan
 
 
-# Ticks per lockstep chunk at most (see _lockstep); 64 ticks of one side's recording rows
-# and state stay in L1/L2 cache.
+# Ticks per lockstep chunk at most (see _lockstep). 16, 32, 64, 128 and 256 were priced
+# side by side; 64 was the fastest, the others within 2-4 % of it (BENCHMARKS.md).
 LOCKSTEP_CHUNK_MAX = 64
 
 
