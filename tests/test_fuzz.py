@@ -528,6 +528,8 @@ def test_generators_can_be_accepted():
     'name = "x"\n[tls]\nroot_ca = "~nosuchuser/ca.pem"',             # RuntimeError: expanduser
     'name = "x"\n"a\\nb" = 1',                                       # a two-line message
     'name = "x"\n[zenoh]\n"mo\\u2028de" = 1',
+    'name = "x"\nacl = {enabled = false, policy_file = "a\\n"}',  # a line break in a file name
+    'name = "x"\nacl = {enabled = false, policy_file = "a\\u2029\\r\\t"}',
 ])
 def test_site_regressions(text):
     assert check_site_text(text).startswith("rejected:")
