@@ -23,14 +23,13 @@ class InputError(Exception):
         super().__init__(one_line(f"{where}: {what}: {why}"))
 
 
-# What str.splitlines breaks at, and the other control characters: a user's value (a file
-# name, a key) may hold any of them, and the message must stay one printable line.
-_LINE_BREAKS = frozenset("\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029")
+# What str.splitlines breaks at, and the other control characters, written as escapes: a
+# user's value (a file name, a key) may hold any of them, and the message must stay one
+# printable line.
+_ESCAPES = {ord(c): c.encode("unicode_escape").decode("ascii")
+            for c in [chr(i) for i in range(32)] + ["\x7f", "\x85", "\u2028", "\u2029"]}
 
 
 def one_line(text: str) -> str:
     """``text`` with line breaks and control characters written as escapes (``\\n``)."""
-    if not any(c in _LINE_BREAKS or ord(c) < 32 or ord(c) == 127 for c in text):
-        return text
-    return "".join(c.encode("unicode_escape").decode("ascii")
-                   if c in _LINE_BREAKS or ord(c) < 32 or ord(c) == 127 else c for c in text)
+    return text.translate(_ESCAPES)

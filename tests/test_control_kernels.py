@@ -117,13 +117,11 @@ def test_ppc_never_nan_counts_violations_and_is_monotone(e, A, sign, g_max):
 
 def test_fuzzy_basis_equals_full_reference_and_update_follows_61():
     rng = np.random.default_rng(1)
-    idx = np.zeros(4, dtype=np.int64)
-    w = np.zeros(4)
     for _ in range(200):
         qd, q = rng.uniform(-4, 4), rng.uniform(-2, 2)
-        fuzzy.fuzzy_basis_active(qd, q, 3.0, 1.5, idx, w)
+        idx, w = fuzzy.fuzzy_rules(qd, q, 3.0, 1.5)
         s = np.zeros(N_RULES)
-        np.add.at(s, idx, w)
+        np.add.at(s, np.array(idx), np.array(w))
         assert np.allclose(s, nv.fuzzy_basis(qd, q, 3.0, 1.5, N_MF), atol=1e-12)
         theta = rng.normal(size=N_RULES)
         before = theta.copy()

@@ -40,15 +40,6 @@ def fuzzy_rules(qd, q, qd_range, q_range):
 
 
 @njit(inline="always")
-def fuzzy_basis_active(qd, q, qd_range, q_range, idx_out, w_out):
-    """:func:`fuzzy_rules` written into arrays: rule indices and weights."""
-    ids, ws = fuzzy_rules(qd, q, qd_range, q_range)
-    for n in range(4):
-        idx_out[n] = ids[n]
-        w_out[n] = ws[n]
-
-
-@njit(inline="always")
 def fuzzy_output_and_update(theta_j, qd, q, qd_range, q_range, err, Lam, leak, theta_max, dt):
     """f^_j = theta_j^T s(Z_j) (57), then theta_j += dt Lambda s(Z_j) err (61)-(62).
 
