@@ -11,8 +11,10 @@ copied under its own package name (``tn_<dir>``, its own numba cache) and import
 this process, then the runs alternate (order reversed every round), so all trees see the
 same machine state: on this shared VM single runs move by 10-40 %, interleaved medians do
 not. Only :func:`sim._lockstep` is timed, with the thread's CPU clock. Prints per tree the
-median and min us per tick, the ratio to the first, and the first joint's rms position
-error (to see that a change kept the trajectory).
+median, 10th percentile and min us per tick, the ratios to the first (the 10th percentile
+is the steadier one when the machine is noisy: contention only adds time), and the first
+joint's rms position error (to see that a change kept the trajectory; it moves in the 4th
+digit with round-off-level changes, BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -84,13 +86,15 @@ def main(argv=None) -> int:
             run["err"] = run["sim"].run_experiment(run["exp"]).metrics["e_ps_rms_rad"]
             run["sim"]._lockstep = run["inner"]
     n = args.duration / runs[0]["exp"].dt
-    base = None
+    base = base10 = None
     for run in runs:
         us = [c / n * 1e6 for c in run["cpu"]]
         med = statistics.median(us)
         base = base or med
-        print(f"{run['label']:40s} median {med:.3f} us/tick  min {min(us):.3f}  "
-              f"ratio {med / base:.3f}  e_ps_rms[0] {run['err'][0]:.6g}")
+        p10 = statistics.quantiles(us, n=10)[0] if len(us) > 1 else us[0]
+        base10 = base10 or p10
+        print(f"{run['label']:40s} median {med:.3f} us/tick  p10 {p10:.3f}  min {min(us):.3f}  "
+              f"ratio {med / base:.3f} (p10 {p10 / base10:.3f})  e_ps_rms[0] {run['err'][0]:.6g}")
     return 0
 
 

@@ -87,7 +87,7 @@ def main(argv=None) -> int:
     for name, c in by_fn.most_common(12):
         print(f"  {100.0 * c / max(n_jit, 1):5.1f} %  {name}")
     print("outside the JIT code (samples, % of the JIT samples):")
-    for name, c in other.most_common(8):
+    for name, c in other.most_common(20):
         print(f"  {c:7d} {100.0 * c / max(n_jit, 1):6.1f} %  {name[:100]}")
     if args.annotate:
         _annotate(args.annotate, syms, jit, args.top, tmp)

@@ -228,6 +228,45 @@ def test_human_reference_q3_equals_printed_form(scenario):
             assert np.abs(np.array(g) - np.array(O.human_reference_q(tt, hp))).max() <= 1e-15 * (1.0 + tt)
 
 
+@pytest.mark.parametrize("t0", [0.0, 3000.0])
+def test_human_reference_carry_equals_uncarried(t0):
+    """The reference with its phase sines carried from step to step equals the one that
+    calls libm every step, to a few ulp, over many steps (with the libm resync every
+    HREF_RESYNC steps), and the carried path is the one taken."""
+    hp = O.make_human_params(O.SCENARIO_FREE)
+    h = 1e-3
+    c = np.zeros(O.HREF_SIZE + 3)
+    carried = 0
+    worst = 0.0
+    for k in range(3000):
+        t = t0 + k * h
+        got = O.human_reference_q3_carry(t, 0.5 * h, h, hp, c, 3)
+        want = O.human_reference_q3(t, 0.5 * h, h, hp)
+        worst = max(worst, np.abs(np.array(got) - np.array(want)).max())
+        carried += c[3 + O.HREF_N] > 1.0
+        assert 1.0 <= c[3 + O.HREF_N] <= O.HREF_RESYNC
+    assert worst <= 2e-15 * (1.0 + t0)
+    assert carried >= 3000 * (1.0 - 1.5 / O.HREF_RESYNC)
+    np.testing.assert_array_equal(c[:3], 0.0)          # writes only its own slice
+
+
+def test_human_reference_carry_restarts_on_a_jump_or_new_parameters():
+    """A step whose phases are not the carried ones (a jump in time, other frequencies)
+    takes libm again, and gives the uncarried values."""
+    hp = O.make_human_params(O.SCENARIO_FREE)
+    h = 1e-3
+    c = np.zeros(O.HREF_SIZE)
+    for k in range(5):
+        O.human_reference_q3_carry(k * h, 0.5 * h, h, hp, c, 0)
+    assert c[O.HREF_N] == 5.0
+    for t, p in ((7.0, hp), (7.0 + h, hp.copy())):
+        if p is not hp:
+            p[O.HP_FREQ + 1] *= 1.01
+        got = O.human_reference_q3_carry(t, 0.5 * h, h, p, c, 0)
+        assert c[O.HREF_N] == 1.0
+        assert np.array(got).tolist() == np.array(O.human_reference_q3(t, 0.5 * h, h, p)).tolist()
+
+
 def test_force_observer_step_sc_equals_force_observer_step():
     """The observer fed the plant step's end-state sin/cos equals the one computing its own."""
     pp = make_plant_params("phantom_omni")

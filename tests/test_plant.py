@@ -180,6 +180,34 @@ def test_plant_step_matches_naive_rk4():
     np.testing.assert_allclose(x, xr, rtol=0, atol=1e-12)
 
 
+def test_plant_step_takes_the_given_start_friction_once():
+    """With ``work[PS_FRIC_GIVEN]`` set, RK4 stage 1 takes ``work[PS_FRIC:]`` as the friction
+    at the start state: the true value gives the same step (to an ulp), a wrong one a
+    different step (so it is used), and the flag is cleared (so it is used once)."""
+    pp = make_plant_params("phantom_omni")
+    hp = O.make_human_params(O.SCENARIO_FREE)
+    x0 = np.array([0.1, 0.2, -0.1, 0.03, -0.02, 0.05])   # within a few v0: tanh not saturated
+    tau = np.array([0.05, -0.02, 0.01])
+    ext = np.empty(3)
+    plain = x0.copy()
+    P.plant_step(1.0, plain, tau, pp, O.EXT_HUMAN, hp, DT, 1, P.make_plant_work(), ext)
+    for bias, same in ((0.0, True), (1e-3, False)):
+        work = P.make_plant_work()
+        f = np.array(P.friction3(x0[3], x0[4], x0[5], pp)) + bias
+        work[P.PS_FRIC:P.PS_FRIC + 3] = f
+        work[P.PS_FRIC_GIVEN] = 1.0
+        x = x0.copy()
+        P.plant_step(1.0, x, tau, pp, O.EXT_HUMAN, hp, DT, 1, work, ext)
+        assert work[P.PS_FRIC_GIVEN] == 0.0
+        if same:
+            np.testing.assert_allclose(x, plain, rtol=1e-15, atol=1e-17)
+        else:
+            assert np.abs(x[3:] - plain[3:]).max() > 1e-9
+    f_arr = np.empty(3)
+    P.friction(x0[3:], pp, f_arr)
+    assert f_arr.tolist() == list(P.friction3(x0[3], x0[4], x0[5], pp))
+
+
 @pytest.mark.parametrize("name", ["phantom_omni", "phantom_desktop"])
 @pytest.mark.parametrize("g0", [0.0, 9.80665])
 def test_energy_conserved_without_dissipation(name, g0):
@@ -299,6 +327,12 @@ def test_smooth_sign_is_tanh():
     np.testing.assert_array_equal(got[x < -20.0], -1.0)
     np.testing.assert_array_equal(np.array([P.smooth_sign(-v) for v in x]), -got)
     assert math.isnan(P.smooth_sign(math.nan))
+    # the friction's form tanh(k v / 2), k = 2 / v0: the same function of the product k v
+    k = 2.0 / 0.05
+    v = x[np.isfinite(x)] / k
+    got = np.array([P.smooth_sign_scaled(a, k) for a in v])
+    ref = np.tanh((k * v) / 2.0)
+    assert (np.abs(got - ref) / np.spacing(np.abs(ref))).max() <= 3.0
 
 
 def test_inline_expm1_matches_libm():

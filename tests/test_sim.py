@@ -110,6 +110,36 @@ def test_static_push_gives_zero_torque_error():
     assert np.allclose(rec[R_E:R_E + 3], 0.0, atol=1e-12)
 
 
+@pytest.mark.parametrize("nominal_differs", [False, True])
+def test_observer_friction_goes_to_the_plant_only_when_the_models_agree(nominal_differs):
+    """side_tick leaves the force observer's friction at the end state in the plant scratch,
+    and the next tick's plant step takes it only when the nominal friction parameters are
+    the true ones: poisoning the stored value changes the next tick exactly then."""
+    from teleop_net.kernels import plant as P
+    from teleop_net.kernels.side import side_tick
+    from teleop_net.sim import make_sides
+    master, _ = make_sides(make_experiment("proposed", "constant_200ms", "free", 1.0, 0))
+    st, prm = master.state, master.params
+    if nominal_differs:
+        prm.pp_nominal[P.PP_FC] *= 1.1
+    rx = np.zeros((1, PK_WIDTH))
+    tx = np.zeros(PK_WIDTH)
+    rec = np.zeros(REC_WIDTH)
+    for k in range(300):        # the human moves the master off rest
+        side_tick(k * 1e-3, st, prm, rx, 0, tx, rec)
+    w = st.work
+    assert w[P.PS_FRIC_V:P.PS_FRIC_V + 3].tolist() == st.x[3:].tolist()
+    assert np.abs(st.x[3:]).max() > 1e-3
+    want = P.friction3(st.x[3], st.x[4], st.x[5], prm.pp_nominal)
+    np.testing.assert_allclose(w[P.PS_FRIC:P.PS_FRIC + 3], want, rtol=1e-15, atol=1e-18)
+    a = st._replace(**{f: getattr(st, f).copy() for f in st._fields})
+    b = st._replace(**{f: getattr(st, f).copy() for f in st._fields})
+    b.work[P.PS_FRIC:P.PS_FRIC + 3] += 0.01
+    side_tick(0.3, a, prm, rx, 0, tx, rec)
+    side_tick(0.3, b, prm, rx, 0, tx, rec)
+    assert (a.x.tolist() == b.x.tolist()) == nominal_differs
+
+
 @pytest.mark.parametrize("ctrl", ["proposed", "wave-tdpa", "pd-d", "wave"])
 @pytest.mark.parametrize("prof,scenario", [("slow_varying", "free"), ("sharp_varying", "contact")])
 def test_every_controller_is_stable_at_1khz(ctrl, prof, scenario):

@@ -249,14 +249,22 @@ def human_reference_q(t, hp):
 
 
 @njit(inline="always")
-def _ref_joint_3(home, a, om, ph0, w_a, w_m, w_b, hh, h):
-    """home + w amp sin(ph) at ph0, ph0 + om hh, ph0 + om h: one sin/cos at ph0, the two
-    shifted phases by angle addition (:func:`~teleop_net.kernels.plant.sincos_shift`)."""
-    sn = math.sin(ph0)
-    cs = math.cos(ph0)
+def _ref_joint_3sc(home, a, om, ph0, sn, cs, w_a, w_m, w_b, hh, h):
+    """home + w amp sin(ph) at ph0, ph0 + om hh, ph0 + om h from sn, cs = sin, cos ph0, the
+    two shifted phases by angle addition (:func:`~teleop_net.kernels.plant.sincos_shift`).
+    Returns the three angles and sin, cos of ph0 + om h."""
     sm, _ = sincos_shift(sn, cs, ph0, om * hh)
-    sb, _ = sincos_shift(sn, cs, ph0, om * h)
-    return home + w_a * a * sn, home + w_m * a * sm, home + w_b * a * sb
+    sb, cb = sincos_shift(sn, cs, ph0, om * h)
+    return home + w_a * a * sn, home + w_m * a * sm, home + w_b * a * sb, sb, cb
+
+
+@njit(inline="always")
+def _ref_weights3(t, hh, h, hp):
+    tr = hp[HP_T_RAMP]
+    w_a, _ = _smoothstep5(t / tr)
+    w_m, _ = _smoothstep5((t + hh) / tr)
+    w_b, _ = _smoothstep5((t + h) / tr)
+    return w_a, w_m, w_b
 
 
 @njit(inline="always")
@@ -269,20 +277,87 @@ def human_reference_q3(t, hh, h, hp):
     two forms agree to that round-off (tests/test_operator.py)."""
     if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
         return human_reference_q(t, hp), human_reference_q(t + hh, hp), human_reference_q(t + h, hp)
-    tr = hp[HP_T_RAMP]
-    w_a, _ = _smoothstep5(t / tr)
-    w_m, _ = _smoothstep5((t + hh) / tr)
-    w_b, _ = _smoothstep5((t + h) / tr)
+    w_a, w_m, w_b = _ref_weights3(t, hh, h, hp)
     two_pi = 2.0 * np.pi
     om0 = two_pi * hp[HP_FREQ]
     om1 = two_pi * hp[HP_FREQ + 1]
     om2 = two_pi * hp[HP_FREQ + 2]
-    a0, m0, b0 = _ref_joint_3(hp[HP_Q_HOME], hp[HP_AMP], om0, om0 * t + hp[HP_PHASE],
-                              w_a, w_m, w_b, hh, h)
-    a1, m1, b1 = _ref_joint_3(hp[HP_Q_HOME + 1], hp[HP_AMP + 1], om1, om1 * t + hp[HP_PHASE + 1],
-                              w_a, w_m, w_b, hh, h)
-    a2, m2, b2 = _ref_joint_3(hp[HP_Q_HOME + 2], hp[HP_AMP + 2], om2, om2 * t + hp[HP_PHASE + 2],
-                              w_a, w_m, w_b, hh, h)
+    ph0 = om0 * t + hp[HP_PHASE]
+    ph1 = om1 * t + hp[HP_PHASE + 1]
+    ph2 = om2 * t + hp[HP_PHASE + 2]
+    a0, m0, b0, _, _ = _ref_joint_3sc(hp[HP_Q_HOME], hp[HP_AMP], om0, ph0, math.sin(ph0),
+                                      math.cos(ph0), w_a, w_m, w_b, hh, h)
+    a1, m1, b1, _, _ = _ref_joint_3sc(hp[HP_Q_HOME + 1], hp[HP_AMP + 1], om1, ph1, math.sin(ph1),
+                                      math.cos(ph1), w_a, w_m, w_b, hh, h)
+    a2, m2, b2, _, _ = _ref_joint_3sc(hp[HP_Q_HOME + 2], hp[HP_AMP + 2], om2, ph2, math.sin(ph2),
+                                      math.cos(ph2), w_a, w_m, w_b, hh, h)
+    return (a0, a1, a2), (m0, m1, m2), (b0, b1, b2)
+
+
+# The free-motion reference's phases carried from one RK4 step to the next
+# (:func:`human_reference_q3_carry`), at ``base`` in the caller's scratch array:
+HREF_PH = 0       # 3: the phases the carried sines are of (the next step's start)
+HREF_SC = 3       # 6: sin, cos of those phases, per joint
+HREF_N = 9        # steps since the last libm evaluation; 0: nothing carried
+HREF_SIZE = 10
+# Carried at most this many steps, then libm again: each angle addition is exact to about
+# an ulp, so the carried sines stay within ~HREF_RESYNC ulp of libm's (tests/test_operator.py).
+HREF_RESYNC = 64
+# A carried phase is used when it is within this relative distance of the step's own
+# phase om t + phase (the two differ by the rounding of that product and sum, a few ulp).
+HREF_PHASE_RTOL = 1e-14
+
+
+@njit(inline="always")
+def _carried_sincos(c, k, ph, ok):
+    """(sin ph, cos ph): the carried pair of joint k if ``ok``, else libm."""
+    if ok:
+        return c[k + HREF_SC + 0], c[k + HREF_SC + 1]
+    return math.sin(ph), math.cos(ph)
+
+
+@njit(inline="always")
+def human_reference_q3_carry(t, hh, h, hp, c, base):
+    """:func:`human_reference_q3` for a caller that steps on in time: the sines and cosines
+    of the phases at t + h (which the angle addition gives anyway) are kept in
+    ``c[base:base + HREF_SIZE]`` and used as the next step's start values when that step's
+    phases are the carried ones (to ~1e-14 relative), instead of three libm sincos; every
+    :data:`HREF_RESYNC` steps, on any jump in time or change of parameters, and with a
+    zeroed ``c``, libm again. Same values as :func:`human_reference_q3` to a few ulp."""
+    if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
+        return human_reference_q3(t, hh, h, hp)
+    w_a, w_m, w_b = _ref_weights3(t, hh, h, hp)
+    two_pi = 2.0 * np.pi
+    om0 = two_pi * hp[HP_FREQ]
+    om1 = two_pi * hp[HP_FREQ + 1]
+    om2 = two_pi * hp[HP_FREQ + 2]
+    ph0 = om0 * t + hp[HP_PHASE]
+    ph1 = om1 * t + hp[HP_PHASE + 1]
+    ph2 = om2 * t + hp[HP_PHASE + 2]
+    n = c[base + HREF_N]
+    ok = (n > 0.0 and n < HREF_RESYNC
+          and abs(ph0 - c[base + HREF_PH]) <= HREF_PHASE_RTOL * (1.0 + abs(ph0))
+          and abs(ph1 - c[base + HREF_PH + 1]) <= HREF_PHASE_RTOL * (1.0 + abs(ph1))
+          and abs(ph2 - c[base + HREF_PH + 2]) <= HREF_PHASE_RTOL * (1.0 + abs(ph2)))
+    s0, k0 = _carried_sincos(c, base, ph0, ok)
+    s1, k1 = _carried_sincos(c, base + 2, ph1, ok)
+    s2, k2 = _carried_sincos(c, base + 4, ph2, ok)
+    a0, m0, b0, sb0, cb0 = _ref_joint_3sc(hp[HP_Q_HOME], hp[HP_AMP], om0, ph0, s0, k0,
+                                          w_a, w_m, w_b, hh, h)
+    a1, m1, b1, sb1, cb1 = _ref_joint_3sc(hp[HP_Q_HOME + 1], hp[HP_AMP + 1], om1, ph1, s1, k1,
+                                          w_a, w_m, w_b, hh, h)
+    a2, m2, b2, sb2, cb2 = _ref_joint_3sc(hp[HP_Q_HOME + 2], hp[HP_AMP + 2], om2, ph2, s2, k2,
+                                          w_a, w_m, w_b, hh, h)
+    c[base + HREF_PH] = ph0 + om0 * h
+    c[base + HREF_PH + 1] = ph1 + om1 * h
+    c[base + HREF_PH + 2] = ph2 + om2 * h
+    c[base + HREF_SC] = sb0
+    c[base + HREF_SC + 1] = cb0
+    c[base + HREF_SC + 2] = sb1
+    c[base + HREF_SC + 3] = cb1
+    c[base + HREF_SC + 4] = sb2
+    c[base + HREF_SC + 5] = cb2
+    c[base + HREF_N] = n + 1.0 if ok else 1.0
     return (a0, a1, a2), (m0, m1, m2), (b0, b1, b2)
 
 
@@ -331,7 +406,7 @@ def external_torque(kind, t, q, qd, ext_p, out):
 # The observer uses the plant's model kernels; imported after the external models, which
 # the plant module needs, so either module can be imported first.
 from teleop_net.kernels.plant import (  # noqa: E402
-    PP_FC, PP_FV, PP_V0, _model_terms_sc, plant_coeffs, sincos_shift, smooth_sign,
+    _model_terms_sc, friction3, plant_coeffs, sincos_shift,
 )
 
 # Force-observer state layout (fo_state).
@@ -348,8 +423,9 @@ K_O_DEFAULT = 100.0
 
 @njit(inline="always")
 def _momentum_beta_sc(x, s2, c2, s3, c3, pp):
-    """p = M(q) q' and beta = C(q, q')^T q' - g(q) - f(q') as two 3-tuples, from the sines
-    and cosines of q2, q3 (s2 = sin q[1], ..., as the plant step leaves them).
+    """p = M(q) q' and beta = C(q, q')^T q' - g(q) - f(q'), and the friction f(q'), as three
+    3-tuples, from the sines and cosines of q2, q3 (s2 = sin q[1], ..., as the plant step
+    leaves them).
 
     The terms of :func:`~teleop_net.kernels.plant.mass_matrix`, ``coriolis_matrix``,
     ``gravity`` and ``friction`` from one evaluation of the shared model terms (the same
@@ -360,10 +436,7 @@ def _momentum_beta_sc(x, s2, c2, s3, c3, pp):
     v1 = x[4]
     v2 = x[5]
     m11, m23, m2, m3, n, g1, g2 = _model_terms_sc(s2, c2, s3, c3, co)
-    vs = pp[PP_V0]
-    f0 = pp[PP_FV] * v0 + pp[PP_FC] * smooth_sign(v0 / vs)
-    f1 = pp[PP_FV + 1] * v1 + pp[PP_FC + 1] * smooth_sign(v1 / vs)
-    f2 = pp[PP_FV + 2] * v2 + pp[PP_FC + 2] * smooth_sign(v2 / vs)
+    f0, f1, f2 = friction3(v0, v1, v2, pp)
     # C of coriolis_matrix, row-major c00 .. c22
     c00 = 0.5 * (m2 * v1 + m3 * v2)
     c01 = 0.5 * m2 * v0
@@ -378,14 +451,14 @@ def _momentum_beta_sc(x, s2, c2, s3, c3, pp):
     beta = ((c00 * v0 + c10 * v1 + c20 * v2) - 0.0 - f0,
             (c01 * v0 + 0.0 * v1 + c21 * v2) - g1 - f1,
             (c02 * v0 + c12 * v1 + 0.0 * v2) - g2 - f2)
-    return p, beta
+    return p, beta, (f0, f1, f2)
 
 
 @njit(_nrt=False)
 def _momentum_beta(x, pp, p_out, beta_out, work):
     """p = M(q) q' and beta = C(q, q')^T q' - g(q) - f(q') into p_out, beta_out (``work``
     is not used)."""
-    p, beta = _momentum_beta_sc(x, math.sin(x[1]), math.cos(x[1]), math.sin(x[2]),
+    p, beta, _ = _momentum_beta_sc(x, math.sin(x[1]), math.cos(x[1]), math.sin(x[2]),
                                 math.cos(x[2]), pp)
     for i in range(3):
         p_out[i] = p[i]
@@ -456,8 +529,9 @@ def force_observer_step_sc(fo_state, x, s2, c2, s3, c3, tau_motor, pp, dt, K_O, 
     """:func:`force_observer_step` with the sines and cosines of x[1], x[2] given: the plant
     step has them at its end state (``plant.PS_END_TRIG`` of its scratch), which is the
     state the observer samples, so the observer makes no libm sin/cos call of its own.
+    Returns the friction f(q') of ``pp`` at x, which it evaluated (a 3-tuple, N m).
     """
-    p, beta_new = _momentum_beta_sc(x, s2, c2, s3, c3, pp)
+    p, beta_new, fric = _momentum_beta_sc(x, s2, c2, s3, c3, pp)
     half = 0.5 * dt
     den = 1.0 + K_O * half
     for i in range(3):
@@ -471,3 +545,4 @@ def force_observer_step_sc(fo_state, x, s2, c2, s3, c3, tau_motor, pp, dt, K_O, 
         fo_state[FO_R + i] = r
         fo_state[FO_BETA + i] = beta_new[i]
         est_out[i] = r
+    return fric

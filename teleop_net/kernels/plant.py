@@ -87,7 +87,16 @@ _PS_X0 = _PS_K + 24  # 6: state at substep start
 _PS_XS = _PS_X0 + 6  # 6: stage state
 _PS_QDD = _PS_XS + 6  # 3: stage acceleration
 _PS_EXT = _PS_QDD + 3  # 3: stage external torque
-PLANT_WORK_SIZE = _PS_EXT + 3
+# The human reference's phases, carried from one RK4 step to the next
+# (operator.human_reference_q3_carry: HREF_SIZE = 10 entries; zero: nothing carried).
+PS_HREF = _PS_EXT + 3
+# The friction torques at the start state, if the caller has them (plant_step's RK4 stage 1
+# takes them instead of evaluating three tanh): 3 torques, then the flag that they are given
+# (non-zero; plant_step clears it), then the velocities they are of (3, for the caller).
+PS_FRIC = PS_HREF + 10
+PS_FRIC_GIVEN = PS_FRIC + 3
+PS_FRIC_V = PS_FRIC_GIVEN + 1
+PLANT_WORK_SIZE = PS_FRIC_V + 3
 # What plant_step leaves in its scratch (an output, like ext_out): sin q1, cos q1, sin q2,
 # cos q2 of the end state (0-based joints), for the force observer that samples that state.
 PS_END_TRIG = 0
@@ -266,8 +275,9 @@ ROUND_SHIFT = 6755399441055744.0
 
 
 @njit(inline="always")
-def expm1_neg(y):
-    """expm1(-y) for 0 <= y <= TANH_ONE_BEYOND, inline (no libm call).
+def _expm1_neg_parts(y):
+    """(2^-n, expm1(-r)) with y = n ln2 + r, for 0 <= y <= TANH_ONE_BEYOND: the two parts
+    of expm1(-y) = 2^-n expm1(-r) + (2^-n - 1) (:func:`expm1_neg`).
 
     y = n ln2 + r with |r| <= ln2/2 (Cody-Waite), expm1(-r) by its Taylor series to r^13
     (first omitted term r^14/14! <= 4.2e-18 at |r| = ln2/2, below 1/50 ulp of the result
@@ -275,8 +285,8 @@ def expm1_neg(y):
     expm1(-y) = 2^-n expm1(-r) + (2^-n - 1) with 2^-n exact from its exponent bits.
     n comes from the rounding shift (:data:`ROUND_SHIFT`): no float-int conversion on the
     chain, no branch (n = 0 gives 2^0 = 1 and em + 0 = em exactly).
-    Agrees with libm's expm1 to ~1 ulp (tests/test_plant.py). Inline, so the three joints'
-    evaluations of an RK4 stage overlap instead of queueing behind three libm calls.
+    Inline, so the three joints' evaluations of an RK4 stage overlap instead of queueing
+    behind three libm calls.
     """
     tn = y * INV_LN2 + ROUND_SHIFT
     nf = tn - ROUND_SHIFT                    # n, exactly (0 <= n <= 58)
@@ -292,6 +302,15 @@ def expm1_neg(y):
     em = u + u2 * (b0 + u4 * (b1 + u4 * b2))
     # 2^-n exactly: biased exponent 1023 - n, zero significand
     s = f64_from_bits((1023 - (f64_bits(tn) - f64_bits(ROUND_SHIFT))) << 52)
+    return s, em
+
+
+@njit(inline="always")
+def expm1_neg(y):
+    """expm1(-y) for 0 <= y <= TANH_ONE_BEYOND, inline (no libm call): 2^-n expm1(-r) +
+    (2^-n - 1) from :func:`_expm1_neg_parts`. Agrees with libm's expm1 to ~1 ulp
+    (tests/test_plant.py)."""
+    s, em = _expm1_neg_parts(y)
     return s * em + (s - 1.0)
 
 
@@ -300,14 +319,25 @@ def smooth_sign(x):
     """tanh(x) as -e/(e + 2), e = expm1(-2|x|) (:func:`expm1_neg`, inline; 2|x| clamped at
     TANH_ONE_BEYOND, where tanh rounds to 1); agrees with numpy.tanh to a few ulp, exactly
     +-1 beyond |x| = 20, no overflow."""
-    y = 2.0 * abs(x)
+    return smooth_sign_scaled(x, 2.0)
+
+
+@njit(inline="always")
+def smooth_sign_scaled(v, k):
+    """tanh(k v / 2) for k > 0, as :func:`smooth_sign` computes it from y = k|v| (for the
+    friction tanh(v / v0): k = 2 / v0, one multiplication on the chain from v).
+
+    With e = expm1(-y) = 2^-n em + (2^-n - 1), e and e + 2 come from two independent
+    fused multiply-adds (addends 2^-n - 1 and 2^-n + 1, both exact for n <= 52; beyond,
+    tanh rounds to 1), so the division waits for one rounding, not two in a row."""
+    y = k * abs(v)
     if y != y:
-        return x
+        return v
     # beyond TANH_ONE_BEYOND the formula itself rounds to exactly 1 (e = -1 + 2^-58 1.22
     # rounds to -1): a clamp instead of a branch that flips as |q'| crosses 20 v0
-    e = expm1_neg(y if y < TANH_ONE_BEYOND else TANH_ONE_BEYOND)
-    t = -e / (e + 2.0)
-    return t if x >= 0.0 else -t
+    s, em = _expm1_neg_parts(y if y < TANH_ONE_BEYOND else TANH_ONE_BEYOND)
+    t = -(s * em + (s - 1.0)) / (s * em + (s + 1.0))
+    return t if v >= 0.0 else -t
 
 
 @njit(inline="always")
@@ -443,9 +473,25 @@ def friction(qd, pp, f_out):
     f_out : ndarray, shape (3,)
         Receives the friction torque, N m (it enters the left side of (1)-(2)).
     """
-    v0 = pp[PP_V0]
+    f_out[0], f_out[1], f_out[2] = friction3(qd[0], qd[1], qd[2], pp)
+
+
+@njit(inline="always")
+def friction3(v0, v1, v2, pp):
+    """The friction torques of :func:`friction` at q' = (v0, v1, v2), as a tuple."""
+    k = 2.0 / pp[PP_V0]
+    return (pp[PP_FV] * v0 + pp[PP_FC] * smooth_sign_scaled(v0, k),
+            pp[PP_FV + 1] * v1 + pp[PP_FC + 1] * smooth_sign_scaled(v1, k),
+            pp[PP_FV + 2] * v2 + pp[PP_FC + 2] * smooth_sign_scaled(v2, k))
+
+
+@njit(inline="always")
+def same_friction(pp_a, pp_b):
+    """True when two plant parameter sets have the same friction parameters (F, f_c, v0)."""
     for i in range(3):
-        f_out[i] = pp[PP_FV + i] * qd[i] + pp[PP_FC + i] * smooth_sign(qd[i] / v0)
+        if pp_a[PP_FV + i] != pp_b[PP_FV + i] or pp_a[PP_FC + i] != pp_b[PP_FC + i]:
+            return False
+    return pp_a[PP_V0] == pp_b[PP_V0]
 
 
 @njit(_nrt=False)
@@ -542,8 +588,11 @@ def solve_spd3(A, b, x_out):
 # The operator/environment module imports the model kernels above for its force observer;
 # it is imported here, after them, so either module can be imported first.
 from teleop_net.kernels.operator import (  # noqa: E402
-    EXT_HUMAN, EXT_WALL, HP_BH, HP_KH, human_reference_q, human_reference_q3, wall_torque,
+    EXT_HUMAN, EXT_WALL, HP_BH, HP_KH, HREF_SIZE, human_reference_q, human_reference_q3_carry,
+    wall_torque,
 )
+
+assert PS_FRIC - PS_HREF == HREF_SIZE
 
 
 @njit(inline="always")
@@ -561,13 +610,24 @@ def _accel(q0, q1, q2, v0, v1, v2, tau_motor, e0, e1, e2, pp, co):
 def _accel_sc(q0, q1, q2, v0, v1, v2, s1, c1, s2, c2, tau_motor, e0, e1, e2, pp, co):
     """:func:`_accel` with s1, c1, s2, c2 = sin/cos of q1, q2 given (q1, q2 are still used
     by the hard stops)."""
+    k = 2.0 / pp[PP_V0]
+    # friction3's two terms, the Coulomb one subtracted last (on the chain through tanh)
+    return _accel_scf(q0, q1, q2, v0, v1, v2, s1, c1, s2, c2, tau_motor, e0, e1, e2,
+                      pp[PP_FV] * v0, pp[PP_FV + 1] * v1, pp[PP_FV + 2] * v2,
+                      pp[PP_FC] * smooth_sign_scaled(v0, k),
+                      pp[PP_FC + 1] * smooth_sign_scaled(v1, k),
+                      pp[PP_FC + 2] * smooth_sign_scaled(v2, k), pp, co)
+
+
+@njit(inline="always")
+def _accel_scf(q0, q1, q2, v0, v1, v2, s1, c1, s2, c2, tau_motor, e0, e1, e2, f0, f1, f2,
+               fb0, fb1, fb2, pp, co):
+    """:func:`_accel_sc` with the friction torques at (v0, v1, v2) given as two parts,
+    f + fb (fb is subtracted last: the Coulomb term, whose tanh ends the longest chain;
+    0.0 when f is the whole friction)."""
     m11, m23, m2, m3, n, g1, g2 = _model_terms_sc(s1, c1, s2, c2, co)
     b22 = co[4]
     b33 = co[5]
-    vs = pp[PP_V0]
-    f0 = pp[PP_FV] * v0 + pp[PP_FC] * smooth_sign(v0 / vs)
-    f1 = pp[PP_FV + 1] * v1 + pp[PP_FC + 1] * smooth_sign(v1 / vs)
-    f2 = pp[PP_FV + 2] * v2 + pp[PP_FC + 2] * smooth_sign(v2 / vs)
     k = pp[PP_K_STOP]
     d = pp[PP_D_STOP]
     l0 = _stop_torque(q0, v0, pp[PP_Q_MIN], pp[PP_Q_MAX], k, d)
@@ -577,11 +637,15 @@ def _accel_sc(q0, q1, q2, v0, v1, v2, s1, c1, s2, c2, tau_motor, e0, e1, e2, pp,
     cqd0 = 0.5 * (m2 * v1 + m3 * v2) * v0 + 0.5 * m2 * v0 * v1 + 0.5 * m3 * v0 * v2
     cqd1 = -0.5 * m2 * v0 * v0 + 0.0 * v1 + (-n * v2) * v2
     cqd2 = -0.5 * m3 * v0 * v0 + (n * v1) * v1 + 0.0 * v2
-    r0 = tau_motor[0] + e0 + l0 - cqd0 - 0.0 - f0
-    r1 = tau_motor[1] + e1 + l1 - cqd1 - g1 - f1
-    r2 = tau_motor[2] + e2 + l2 - cqd2 - g2 - f2
-    det = b22 * b33 - m23 * m23
-    return r0 / m11, (b33 * r1 - m23 * r2) / det, (b22 * r2 - m23 * r1) / det
+    r0 = (tau_motor[0] + e0 + l0 - cqd0 - 0.0 - f0) - fb0
+    r1 = (tau_motor[1] + e1 + l1 - cqd1 - g1 - f1) - fb1
+    r2 = (tau_motor[2] + e2 + l2 - cqd2 - g2 - f2) - fb2
+    # the reciprocals depend on the angles only, which each RK4 stage knows before its
+    # velocities (whose friction tanh are the long chain): multiplying by them keeps the
+    # two divisions off that chain (x * (1/y) is within an ulp of x / y)
+    inv_m11 = 1.0 / m11
+    inv_det = 1.0 / (b22 * b33 - m23 * m23)
+    return r0 * inv_m11, (b33 * r1 - m23 * r2) * inv_det, (b22 * r2 - m23 * r1) * inv_det
 
 
 @njit(inline="always")
@@ -604,10 +668,11 @@ def _qref(kind, t, ext_p):
 
 
 @njit(inline="always")
-def _qref3(kind, t, hh, h, ext_p):
-    """The human reference at t, t + hh, t + h (zeros for the other kinds)."""
+def _qref3(kind, t, hh, h, ext_p, work):
+    """The human reference at t, t + hh, t + h (zeros for the other kinds); its phases
+    carried in ``work[PS_HREF:]`` from step to step."""
     if kind == EXT_HUMAN:
-        return human_reference_q3(t, hh, h, ext_p)
+        return human_reference_q3_carry(t, hh, h, ext_p, work, PS_HREF)
     z = (0.0, 0.0, 0.0)
     return z, z, z
 
@@ -660,7 +725,9 @@ def plant_step(t, x, tau_motor, pp, ext_kind, ext_p, dt, n_sub, work, ext_out):
     re-evaluated at every RK4 stage. The model coefficients are computed once per call;
     the human reference and the sines/cosines of the stage angles once per substep, at its
     start, and at the later stage times/angles by angle addition (:func:`sincos_shift`,
-    exact to round-off): the same RK4, 2 instead of 8 libm sincos per substep.
+    exact to round-off): the same RK4, 2 instead of 8 libm sincos per substep. The human
+    reference's phase sines are carried from each substep to the next in ``work``
+    (:func:`~teleop_net.kernels.operator.human_reference_q3_carry`), libm every 64.
 
     Parameters
     ----------
@@ -682,7 +749,12 @@ def plant_step(t, x, tau_motor, pp, ext_kind, ext_p, dt, n_sub, work, ext_out):
         Number of RK4 substeps (>= 1).
     work : ndarray, shape (>= PLANT_WORK_SIZE,)
         Scratch; receives sin x[1], cos x[1], sin x[2], cos x[2] of the end state in
-        ``work[PS_END_TRIG:PS_END_TRIG + 4]`` (for :func:`force_observer_step_sc`).
+        ``work[PS_END_TRIG:PS_END_TRIG + 4]`` (for :func:`force_observer_step_sc`), and
+        carries the human reference's phases in ``work[PS_HREF:]`` (keep one array per
+        plant across calls; a zeroed one is always valid). If ``work[PS_FRIC_GIVEN]`` is
+        non-zero, ``work[PS_FRIC:PS_FRIC + 3]`` is taken as the friction torque at ``x``
+        (:func:`friction3` of ``pp``, e.g. from the force observer, which evaluates it
+        there); the flag is cleared on return.
     ext_out : ndarray, shape (3,)
         Receives the tick average of the external torque as it enters the right side
         (+tau_h for the master, -tau_e for the slave), N m, averaged with the RK4 weights,
@@ -704,15 +776,19 @@ def plant_step(t, x, tau_motor, pp, ext_kind, ext_p, dt, n_sub, work, ext_out):
     cs2 = 1.0
     for s in range(n_sub):
         ts = t + s * h
-        qr_a, qr_m, qr_b = _qref3(ext_kind, ts, hh, h, ext_p)
+        qr_a, qr_m, qr_b = _qref3(ext_kind, ts, hh, h, ext_p, work)
         sa1 = math.sin(q1)
         ca1 = math.cos(q1)
         sa2 = math.sin(q2)
         ca2 = math.cos(q2)
-        # stage 1 at (ts, x0)
+        # stage 1 at (ts, x0); the caller may give the friction at the start state
         e0, e1, e2 = _ext(ext_kind, q0, q1, q2, v0, v1, v2, ext_p, qr_a)
-        a10, a11, a12 = _accel_sc(q0, q1, q2, v0, v1, v2, sa1, ca1, sa2, ca2, tau_motor,
-                                  e0, e1, e2, pp, co)
+        if s == 0 and work[PS_FRIC_GIVEN] != 0.0:
+            f0, f1, f2 = work[PS_FRIC], work[PS_FRIC + 1], work[PS_FRIC + 2]
+        else:
+            f0, f1, f2 = friction3(v0, v1, v2, pp)
+        a10, a11, a12 = _accel_scf(q0, q1, q2, v0, v1, v2, sa1, ca1, sa2, ca2, tau_motor,
+                                   e0, e1, e2, f0, f1, f2, 0.0, 0.0, 0.0, pp, co)
         s0 += w1 * e0
         s1 += w1 * e1
         s2 += w1 * e2
@@ -778,3 +854,4 @@ def plant_step(t, x, tau_motor, pp, ext_kind, ext_p, dt, n_sub, work, ext_out):
     work[PS_END_TRIG + 1] = cs1
     work[PS_END_TRIG + 2] = sn2
     work[PS_END_TRIG + 3] = cs2
+    work[PS_FRIC_GIVEN] = 0.0

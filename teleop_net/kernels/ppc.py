@@ -20,18 +20,18 @@ import math
 from ..jit import njit
 
 
-@njit
+@njit(inline="always")
 def performance_bound(t, A0, Ainf, L):
     """The performance function A(t) of (27)."""
     return (A0 - Ainf) * math.exp(-L * t) + Ainf
 
 
-@njit
+@njit(inline="always")
 def _rr(y, H):
     """R(y) (29, e(0) >= 0 branch) and R'(y), R''(y), R'''(y)."""
     a = 1.0 / (H + y)
     b = 1.0 / (1.0 - y)
-    R = math.log((H + y) / (H * (1.0 - y)))
+    R = math.log((H + y) * b * (1.0 / H))   # (H + y) / (H (1 - y)), reusing b's division
     return R, a + b, -a * a + b * b, 2.0 * (a * a * a + b * b * b)
 
 
@@ -82,7 +82,7 @@ def ppc_slope_limit(c, H, y0, lo, hi):
     return y
 
 
-@njit
+@njit(inline="always")
 def ppc_output(e, A, H, sign, d, x_clip, g_max, y_lo, y_hi):
     """PPC term d * dR * R(e/A) for one joint, slope-limited, and whether e violated the
     envelope.

@@ -44,7 +44,10 @@ from .observers import (
     passivity_gain_slave, power_observer_channel_master0, power_observer_channel_slave0,
 )
 from .operator import force_observer_step_sc
-from .plant import PLANT_WORK_SIZE, PS_END_TRIG, gravity, plant_step, saturate_torque
+from .plant import (
+    PLANT_WORK_SIZE, PS_END_TRIG, PS_FRIC, PS_FRIC_GIVEN, PS_FRIC_V, gravity, plant_step,
+    same_friction, saturate_torque,
+)
 from .ppc import performance_bound, ppc_output, ppc_slope_limit
 from .wave import decode_master, decode_slave, wave_backward, wave_forward
 
@@ -440,7 +443,13 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         tx[PK_TAU + j] = test[j]
     cs[CS_SEQ_TX] += 1.0
 
-    # plant over [t, t + dt] with the torque held; true external torque as it enters (1)-(2)
+    # plant over [t, t + dt] with the torque held; true external torque as it enters (1)-(2).
+    # The observer evaluated the friction at this state last tick; with the nominal friction
+    # equal to the true one, the plant's first RK4 stage takes it instead of three tanh.
+    w = st.work
+    w[PS_FRIC_GIVEN] = 1.0 if (w[PS_FRIC_V] == x[3] and w[PS_FRIC_V + 1] == x[4]
+                               and w[PS_FRIC_V + 2] == x[5]
+                               and same_friction(pp, prm.pp_nominal)) else 0.0
     plant_step(t, x, tau_nm, pp, int(cp[CP_EXT_KIND]), prm.ext_p, dt, int(cp[CP_N_SUB]),
                st.work, text)
     for j in range(3):
@@ -448,9 +457,11 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         rec[R_TEXT + j] = sgn_ext * text[j]
         cs[CS_TAU_PREV + j] = tau_nm[j]
     # the observer samples the end state, whose sin/cos the plant step left in its scratch
-    w = st.work
-    force_observer_step_sc(st.fo, x, w[PS_END_TRIG], w[PS_END_TRIG + 1], w[PS_END_TRIG + 2],
-                           w[PS_END_TRIG + 3], tau_nm, prm.pp_nominal, dt, cp[CP_FO_GAIN],
-                           st.fo_est)
+    fric = force_observer_step_sc(st.fo, x, w[PS_END_TRIG], w[PS_END_TRIG + 1],
+                                  w[PS_END_TRIG + 2], w[PS_END_TRIG + 3], tau_nm,
+                                  prm.pp_nominal, dt, cp[CP_FO_GAIN], st.fo_est)
+    for j in range(3):
+        w[PS_FRIC + j] = fric[j]
+        w[PS_FRIC_V + j] = x[3 + j]
     cs[CS_TICK] += 1.0
     return n_acc
