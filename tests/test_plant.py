@@ -419,6 +419,8 @@ def test_sincos_shift_matches_libm():
     q0 = rng.uniform(-3.2, 3.2, 4000)
     d = np.concatenate([rng.uniform(-1e-3, 1e-3, 1000), rng.uniform(-0.1, 0.1, 2000),
                         rng.uniform(-1.0, 1.0, 1000)])
+    d[:40] = P.SHIFT_SHORT_MAX * np.array([1.0, -1.0, 1.0 + 1e-15, -1.0 - 1e-15] * 10)
+    d[40:80] = P.SHIFT_SERIES_MAX * np.array([1.0, -1.0, 1.0 + 1e-15, -1.0 - 1e-15] * 10)
     worst = 0.0
     for a, b in zip(q0, d):
         s, c = P.sincos_shift(np.sin(a), np.cos(a), a, b)

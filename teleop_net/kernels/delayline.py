@@ -459,7 +459,7 @@ def base_delay_at(nm, t_arr, d_arr, t):
     return _base_delay(nm, t_arr, d_arr, t, -1)[0]
 
 
-@njit(_nrt=False)
+@njit(_nrt=False, inline="always")
 def base_delay_at_cursor(nm, t_arr, d_arr, t, cursor):
     """:func:`base_delay_at` for a caller whose ``t`` mostly advances by a little: the
     interval found last time (``cursor[0]``, int64) is tried first, then its successor,

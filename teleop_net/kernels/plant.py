@@ -211,6 +211,10 @@ def _model_terms(q2, q3, co):
 # the first omitted terms, d^11/11! and d^12/12!, are 2.5e-19 and 2e-21: below 1/100 ulp of
 # the results (|sin|, |cos| <= 1 near 1; absolute error is what the model terms see).
 SHIFT_SERIES_MAX = 0.1
+# |d| up to which the series stops at d^5 and d^6 (first omitted terms d^7/7! and d^8/8!:
+# 3.5e-19 and 3.4e-22 at 2^-7, the same 1/100 ulp): the RK4 stage shifts (h q', ~1e-3 rad)
+# and the human reference's phase steps (2 pi f h, ~2.5e-3 rad) take this path.
+SHIFT_SHORT_MAX = 2.0 ** -7
 
 
 @njit(inline="always")
@@ -218,20 +222,25 @@ def sincos_shift(s0, c0, q0, d):
     """sin(q0 + d), cos(q0 + d) from s0 = sin q0, c0 = cos q0 (angle addition).
 
     For |d| <= SHIFT_SERIES_MAX: sin d and cos d - 1 by their Taylor series to d^9 and d^10
-    (exact to round-off, see above), then sin(q0 + d) = s0 + (c0 sin d + s0 (cos d - 1)),
+    (to d^5 and d^6 for |d| <= SHIFT_SHORT_MAX; exact to round-off, see above), then sin(q0 + d) = s0 + (c0 sin d + s0 (cos d - 1)),
     cos(q0 + d) = c0 - (s0 sin d - c0 (cos d - 1)): the same numbers as libm's sin/cos of
     q0 + d to ~1 ulp absolute (tests/test_plant.py), without a libm call. Otherwise libm.
     Within a 1 ms RK4 step the stage angles move by h q' (about 1e-3 rad), so the series is
     the path taken: 2 instead of 8 sincos per RK4 step and no extra one at the end state.
     """
-    if abs(d) > SHIFT_SERIES_MAX:
+    ad = abs(d)
+    z = d * d
+    if ad <= SHIFT_SHORT_MAX:
+        sd = d + (d * z) * (-1.0 / 6.0 + z * (1.0 / 120.0))
+        cm = z * (-0.5 + z * (1.0 / 24.0 - z * (1.0 / 720.0)))
+    elif ad <= SHIFT_SERIES_MAX:
+        sd = d * (1.0 - z * (1.0 / 6.0) * (1.0 - z * (1.0 / 20.0) * (
+            1.0 - z * (1.0 / 42.0) * (1.0 - z * (1.0 / 72.0)))))
+        cm = -0.5 * z * (1.0 - z * (1.0 / 12.0) * (1.0 - z * (1.0 / 30.0) * (
+            1.0 - z * (1.0 / 56.0) * (1.0 - z * (1.0 / 90.0)))))
+    else:
         q = q0 + d
         return math.sin(q), math.cos(q)
-    z = d * d
-    sd = d * (1.0 - z * (1.0 / 6.0) * (1.0 - z * (1.0 / 20.0) * (
-        1.0 - z * (1.0 / 42.0) * (1.0 - z * (1.0 / 72.0)))))
-    cm = -0.5 * z * (1.0 - z * (1.0 / 12.0) * (1.0 - z * (1.0 / 30.0) * (
-        1.0 - z * (1.0 / 56.0) * (1.0 - z * (1.0 / 90.0)))))
     return s0 + (c0 * sd + s0 * cm), c0 - (s0 * sd - c0 * cm)
 
 
