@@ -268,6 +268,18 @@ def _ref_weights3(t, hh, h, hp):
 
 
 @njit(inline="always")
+def _ref_phases(t, hp):
+    """The free-motion reference's angular frequencies 2 pi f_j and phases 2 pi f_j t +
+    phase_j of the three joints (om0, om1, om2, ph0, ph1, ph2)."""
+    two_pi = 2.0 * np.pi
+    om0 = two_pi * hp[HP_FREQ]
+    om1 = two_pi * hp[HP_FREQ + 1]
+    om2 = two_pi * hp[HP_FREQ + 2]
+    return (om0, om1, om2, om0 * t + hp[HP_PHASE], om1 * t + hp[HP_PHASE + 1],
+            om2 * t + hp[HP_PHASE + 2])
+
+
+@njit(inline="always")
 def human_reference_q3(t, hh, h, hp):
     """:func:`human_reference_q` at t, t + hh and t + h (the times of one RK4 step with
     h = 2 hh), as three 3-tuples. Free motion: the sine of each joint's phase once at t
@@ -278,13 +290,7 @@ def human_reference_q3(t, hh, h, hp):
     if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
         return human_reference_q(t, hp), human_reference_q(t + hh, hp), human_reference_q(t + h, hp)
     w_a, w_m, w_b = _ref_weights3(t, hh, h, hp)
-    two_pi = 2.0 * np.pi
-    om0 = two_pi * hp[HP_FREQ]
-    om1 = two_pi * hp[HP_FREQ + 1]
-    om2 = two_pi * hp[HP_FREQ + 2]
-    ph0 = om0 * t + hp[HP_PHASE]
-    ph1 = om1 * t + hp[HP_PHASE + 1]
-    ph2 = om2 * t + hp[HP_PHASE + 2]
+    om0, om1, om2, ph0, ph1, ph2 = _ref_phases(t, hp)
     a0, m0, b0, _, _ = _ref_joint_3sc(hp[HP_Q_HOME], hp[HP_AMP], om0, ph0, math.sin(ph0),
                                       math.cos(ph0), w_a, w_m, w_b, hh, h)
     a1, m1, b1, _, _ = _ref_joint_3sc(hp[HP_Q_HOME + 1], hp[HP_AMP + 1], om1, ph1, math.sin(ph1),
@@ -327,13 +333,7 @@ def human_reference_q3_carry(t, hh, h, hp, c, base):
     if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
         return human_reference_q3(t, hh, h, hp)
     w_a, w_m, w_b = _ref_weights3(t, hh, h, hp)
-    two_pi = 2.0 * np.pi
-    om0 = two_pi * hp[HP_FREQ]
-    om1 = two_pi * hp[HP_FREQ + 1]
-    om2 = two_pi * hp[HP_FREQ + 2]
-    ph0 = om0 * t + hp[HP_PHASE]
-    ph1 = om1 * t + hp[HP_PHASE + 1]
-    ph2 = om2 * t + hp[HP_PHASE + 2]
+    om0, om1, om2, ph0, ph1, ph2 = _ref_phases(t, hp)
     n = c[base + HREF_N]
     ok = (n > 0.0 and n < HREF_RESYNC
           and abs(ph0 - c[base + HREF_PH]) <= HREF_PHASE_RTOL * (1.0 + abs(ph0))
