@@ -222,9 +222,10 @@ def sincos_shift(s0, c0, q0, d):
     """sin(q0 + d), cos(q0 + d) from s0 = sin q0, c0 = cos q0 (angle addition).
 
     For |d| <= SHIFT_SERIES_MAX: sin d and cos d - 1 by their Taylor series to d^9 and d^10
-    (to d^5 and d^6 for |d| <= SHIFT_SHORT_MAX; exact to round-off, see above), then sin(q0 + d) = s0 + (c0 sin d + s0 (cos d - 1)),
-    cos(q0 + d) = c0 - (s0 sin d - c0 (cos d - 1)): the same numbers as libm's sin/cos of
-    q0 + d to ~1 ulp absolute (tests/test_plant.py), without a libm call. Otherwise libm.
+    (to d^5 and d^6 for |d| <= SHIFT_SHORT_MAX; exact to round-off, see above), then
+    sin(q0 + d) = s0 + (c0 sin d + s0 (cos d - 1)), cos(q0 + d) = c0 - (s0 sin d -
+    c0 (cos d - 1)): the same numbers as libm's sin/cos of q0 + d to ~1 ulp absolute
+    (tests/test_plant.py), without a libm call. Otherwise libm.
     Within a 1 ms RK4 step the stage angles move by h q' (about 1e-3 rad), so the series is
     the path taken: 2 instead of 8 sincos per RK4 step and no extra one at the end state.
     """
