@@ -489,10 +489,18 @@ def friction(qd, pp, f_out):
 @njit(inline="always")
 def friction3(v0, v1, v2, pp):
     """The friction torques of :func:`friction` at q' = (v0, v1, v2), as a tuple."""
+    (a0, a1, a2), (b0, b1, b2) = friction_parts(v0, v1, v2, pp)
+    return a0 + b0, a1 + b1, a2 + b2
+
+
+@njit(inline="always")
+def friction_parts(v0, v1, v2, pp):
+    """The viscous (F q') and Coulomb (f_c tanh(q'/v0)) parts of :func:`friction3`, as two
+    3-tuples."""
     k = 2.0 / pp[PP_V0]
-    return (pp[PP_FV] * v0 + pp[PP_FC] * smooth_sign_scaled(v0, k),
-            pp[PP_FV + 1] * v1 + pp[PP_FC + 1] * smooth_sign_scaled(v1, k),
-            pp[PP_FV + 2] * v2 + pp[PP_FC + 2] * smooth_sign_scaled(v2, k))
+    return ((pp[PP_FV] * v0, pp[PP_FV + 1] * v1, pp[PP_FV + 2] * v2),
+            (pp[PP_FC] * smooth_sign_scaled(v0, k), pp[PP_FC + 1] * smooth_sign_scaled(v1, k),
+             pp[PP_FC + 2] * smooth_sign_scaled(v2, k)))
 
 
 @njit(inline="always")
@@ -620,13 +628,10 @@ def _accel(q0, q1, q2, v0, v1, v2, tau_motor, e0, e1, e2, pp, co):
 def _accel_sc(q0, q1, q2, v0, v1, v2, s1, c1, s2, c2, tau_motor, e0, e1, e2, pp, co):
     """:func:`_accel` with s1, c1, s2, c2 = sin/cos of q1, q2 given (q1, q2 are still used
     by the hard stops)."""
-    k = 2.0 / pp[PP_V0]
-    # friction3's two terms, the Coulomb one subtracted last (on the chain through tanh)
+    # the Coulomb part subtracted last (it ends the chain through tanh)
+    (f0, f1, f2), (fb0, fb1, fb2) = friction_parts(v0, v1, v2, pp)
     return _accel_scf(q0, q1, q2, v0, v1, v2, s1, c1, s2, c2, tau_motor, e0, e1, e2,
-                      pp[PP_FV] * v0, pp[PP_FV + 1] * v1, pp[PP_FV + 2] * v2,
-                      pp[PP_FC] * smooth_sign_scaled(v0, k),
-                      pp[PP_FC + 1] * smooth_sign_scaled(v1, k),
-                      pp[PP_FC + 2] * smooth_sign_scaled(v2, k), pp, co)
+                      f0, f1, f2, fb0, fb1, fb2, pp, co)
 
 
 @njit(inline="always")
