@@ -160,6 +160,17 @@ def cmd_profiles(args) -> int:
     return 0
 
 
+def cmd_warm(args) -> int:
+    from .warm import warm
+    summary = warm()
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"kernels warm: {summary['compiled']} compiled in {summary['seconds']:.1f} s, "
+              f"cache {summary['cache_dir']}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="teleop-net", description=__doc__,
                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -185,6 +196,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_profiles)
 
+    p = sub.add_parser("warm", help="compile the kernels now (first run on a machine), "
+                                    "so that later commands start at once")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_warm)
+
     _add_runtime_commands(sub)
     return parser
 
@@ -200,8 +216,10 @@ def _add_runtime_commands(sub) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .warm import CompileProgress
     try:
-        return int(args.func(args) or 0)
+        with CompileProgress():
+            return int(args.func(args) or 0)
     except InputError as err:
         print(f"teleop-net: {err}", file=sys.stderr)
         return err.exit_status

@@ -39,14 +39,18 @@ from pathlib import Path
 import numba
 
 
+def jitted_sources() -> list[Path]:
+    """The package's source files that define kernels (every file importing this module)."""
+    pkg = Path(__file__).resolve().parent
+    return [p for p in sorted(pkg.rglob("*.py")) if b"jit import" in p.read_bytes()]
+
+
 def _cache_dir() -> str:
     pkg = Path(__file__).resolve().parent
     h = hashlib.sha256(numba.__version__.encode())
-    for p in sorted(pkg.rglob("*.py")):
-        text = p.read_bytes()
-        if b"njit" in text or b"@kernel" in text:
-            h.update(p.relative_to(pkg).as_posix().encode())
-            h.update(text)
+    for p in jitted_sources():
+        h.update(p.relative_to(pkg).as_posix().encode())
+        h.update(p.read_bytes())
     base = os.environ.get("TELEOP_NET_CACHE") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "teleop-net", "numba")
     return os.path.join(base, h.hexdigest()[:16])
@@ -54,6 +58,11 @@ def _cache_dir() -> str:
 
 if not os.environ.get("NUMBA_CACHE_DIR"):
     numba.config.CACHE_DIR = _cache_dir()
+
+
+def cache_dir() -> str:
+    """Where the compiled kernels are cached."""
+    return numba.config.CACHE_DIR
 
 JIT_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 KERNEL_OPTIONS = dict(JIT_OPTIONS, _nrt=False)
@@ -81,3 +90,22 @@ def model_kernel(*args, **kwargs):
     opts = dict(fastmath=set(MODEL_FASTMATH))
     opts.update(kwargs)
     return kernel(*args, **opts)
+
+
+def helper(*args, **kwargs):
+    """A small function called from kernels (exact IEEE, as :func:`kernel`).
+
+    Compiled once as its own function and inlined by LLVM into its callers, not by numba at
+    IR level (``inline="always"``): numba's IR inlining copies and re-types the callee at
+    every call site, and nested it made the first compile ~2 min (BENCHMARKS.md)."""
+    opts = dict(forceinline=True)
+    opts.update(kwargs)
+    return kernel(*args, **opts)
+
+
+def model_helper(*args, **kwargs):
+    """:func:`helper` with :data:`MODEL_FASTMATH`: the helpers of ``plant_step`` and
+    ``side_tick`` keep the model kernels' flags once LLVM inlines them."""
+    opts = dict(forceinline=True)
+    opts.update(kwargs)
+    return model_kernel(*args, **opts)

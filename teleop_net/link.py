@@ -163,6 +163,19 @@ class Direction:
         return c
 
 
+def warm_policy(profile: Profile, netem, seed: int) -> None:
+    """Run the delivery policy of both directions once on throw-away lines, so that its
+    kernels are compiled (or loaded from the cache) before the first packet."""
+    t_prof, T1, T2 = profile_arrays(profile)
+    nm = dlk.make_netem_params() if netem is None else netem.to_params()
+    for idx, T in enumerate((T1, T2)):
+        w = Direction("warm", idx, t_prof, T, nm.copy(), seed, 64, 8)
+        w.arrivals.append((0, codec.encode_sample(np.zeros(codec_width()), 0)))
+        w.admit(0)
+        w.release(-(10 ** 12), _NullPub())
+        w.next_release()
+
+
 def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dict:
     """Run the link until the run's duration (plus the longest delay) has passed."""
     from . import transport
@@ -174,13 +187,7 @@ def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dic
     log_cap = int((opts.duration_s + max_delay + 5) * 1000 * 1.2)
     dirs = [Direction(name, i, t_prof, T, nm.copy(), seed, cap, log_cap)
             for i, (name, T) in enumerate(zip(DIRS, (T1, T2)))]
-    # warm the policy kernels up before the first packet
-    for d in dirs:
-        w = Direction("warm", d.idx, t_prof, T1, nm.copy(), seed, 64, 8)
-        w.arrivals.append((0, codec.encode_sample(np.zeros(codec_width()), 0)))
-        w.admit(0)
-        w.release(-(10 ** 12), _NullPub())
-        w.next_release()
+    warm_policy(profile, netem, seed)  # the policy kernels, before the first packet
     status = {"role": "link", "state": "ready"}
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     gen = _generation(opts.out_dir) if opts.join else 0

@@ -23,7 +23,7 @@ from .controllers import (
     ControllerSpec, make_controller_params, parse_controller, resolve_plant_dependent,
 )
 from .errors import InputError
-from .jit import kernel
+from .jit import helper, kernel
 from .kernels import delayline as dlk
 from .kernels.layout import PK_SEQ, PK_WIDTH, REC_WIDTH, ROLE_MASTER, ROLE_SLAVE
 from .kernels.operator import (
@@ -108,7 +108,7 @@ def netem_params_for(exp: Experiment):
     return p.copy(), p.copy()
 
 
-@kernel(inline="always")
+@helper
 def _mark_corrupt(rx, n, flags):
     """A corrupted packet fails the receiver's check: mark it non-finite (counted, dropped)."""
     for i in range(n):

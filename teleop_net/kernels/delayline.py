@@ -74,7 +74,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from teleop_net.jit import njit
+from teleop_net.jit import helper, njit
 
 # --------------------------------------------------------------------------- netem params
 NM_DELAY = 0  # fixed delay added to the base delay passed in [s] (see base_delay_at)
@@ -311,7 +311,7 @@ def make_rng(seed: int, stream: int = 0) -> np.ndarray:
     return np.array([s], dtype=np.uint64)
 
 
-@njit(inline="always")
+@helper
 def rng_next_u64(state):
     """Next 64-bit output of splitmix64; advances ``state[0]``."""
     z = state[0] + np.uint64(0x9E3779B97F4A7C15)
@@ -321,7 +321,7 @@ def rng_next_u64(state):
     return z ^ (z >> np.uint64(31))
 
 
-@njit(inline="always")
+@helper
 def rng_uniform(state):
     """Uniform float in [0, 1) (53 bits)."""
     return float(rng_next_u64(state) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
@@ -342,7 +342,7 @@ def rng_below(state, n):
     return k if k < n else n - 1
 
 
-@njit(inline="always")
+@helper
 def crandom(state, corr, ps, slot):
     """netem's ``get_crandom``: ``(1 - c) fresh + c last`` on the uniform; memory ``ps[slot]``."""
     u = rng_uniform(state)
@@ -387,7 +387,7 @@ def ndtri(p):
     return x - u / (1.0 + 0.5 * x * u)
 
 
-@njit(inline="always")
+@helper
 def dist_value(u, dist):
     """Standardized jitter value for a uniform ``u`` in [0, 1), clipped to [-4, 4] (netem's table range)."""
     if dist == DIST_UNIFORM:
@@ -405,7 +405,7 @@ def dist_value(u, dist):
     return x
 
 
-@njit(inline="always")
+@helper
 def jitter_delay(mu, sigma, dist, corr, rng, ps):
     """netem's ``tabledist(mu, sigma, corr, dist)`` [s]; ``mu`` when ``sigma == 0`` (no draw)."""
     if sigma == 0.0:
@@ -414,7 +414,7 @@ def jitter_delay(mu, sigma, dist, corr, rng, ps):
     return mu + sigma * dist_value(u, dist)
 
 
-@njit(inline="always")
+@helper
 def _base_delay(nm, t_arr, d_arr, t, lo):
     """(base delay at ``t``, profile interval used). ``lo`` is a guess of the interval
     (``t_arr[lo] <= t < t_arr[lo + 1]``): tried, then its successor, else bisection; -1
@@ -459,7 +459,7 @@ def base_delay_at(nm, t_arr, d_arr, t):
     return _base_delay(nm, t_arr, d_arr, t, -1)[0]
 
 
-@njit(_nrt=False, inline="always")
+@helper
 def base_delay_at_cursor(nm, t_arr, d_arr, t, cursor):
     """:func:`base_delay_at` for a caller whose ``t`` mostly advances by a little: the
     interval found last time (``cursor[0]``, int64) is tried first, then its successor,
@@ -471,7 +471,7 @@ def base_delay_at_cursor(nm, t_arr, d_arr, t, cursor):
 
 
 # --------------------------------------------------------------------------- plan
-@njit(inline="always")
+@helper
 def loss_event(nm, rng, ps):
     """netem's ``loss_event``: True if this packet is lost (advances the GE chain)."""
     model = int(nm[NM_LOSS_MODEL])
@@ -491,7 +491,7 @@ def loss_event(nm, rng, ps):
     return False
 
 
-@njit(inline="always")
+@helper
 def _plan_copy(t_send, base_delay, size_bytes, nm, rng, ps, out, row, flags):
     """Steps after duplicate/loss for one copy: corrupt, limit, reorder, delay, rate/order."""
     cp = nm[NM_CORRUPT_P]
@@ -538,7 +538,7 @@ def _plan_copy(t_send, base_delay, size_bytes, nm, rng, ps, out, row, flags):
     out[row, PL_FLAGS] = flags
 
 
-@njit(_nrt=False, inline="always")
+@helper
 def plan_packet(t_send, base_delay, size_bytes, nm, rng, plan_state, out):
     """Plan one packet: duplicate, loss, corrupt, limit, reorder, delay, order/rate.
 
@@ -589,7 +589,7 @@ def plan_packet(t_send, base_delay, size_bytes, nm, rng, plan_state, out):
 
 
 # --------------------------------------------------------------------------- heap
-@njit(inline="always")
+@helper
 def _less(dl, a, b):
     ra = dl.release[a]
     rb = dl.release[b]
@@ -600,7 +600,7 @@ def _less(dl, a, b):
     return dl.stamp[a] < dl.stamp[b]
 
 
-@njit(inline="always")
+@helper
 def _sift_up(dl, i):
     heap = dl.heap
     while i > 0:
@@ -614,7 +614,7 @@ def _sift_up(dl, i):
             break
 
 
-@njit(inline="always")
+@helper
 def _sift_down(dl, i, n):
     heap = dl.heap
     while True:
@@ -634,14 +634,14 @@ def _sift_down(dl, i, n):
             break
 
 
-@njit(inline="always")
+@helper
 def _wrap(i, cap):
     """i % cap for 0 <= i < 2 cap (ring indices): a compare instead of an integer division
     (~40 cycles on this machine's cores, three per tick and line)."""
     return i - cap if i >= cap else i
 
 
-@njit(inline="always")
+@helper
 def _heap_insert(dl, release, seq, payload_row, flags):
     """Store a copy in a free slot and queue it: ring lane if its key is above the ring's
     newest (keys are unique: the stamp grows), else heap lane."""
@@ -675,7 +675,7 @@ def _heap_insert(dl, release, seq, payload_row, flags):
         _sift_up(dl, hn)
 
 
-@njit(inline="always")
+@helper
 def _head(dl):
     """(slot, from_ring) of the copy with the smallest key; slot -1 when empty."""
     meta = dl.meta
@@ -692,7 +692,7 @@ def _head(dl):
 
 
 # --------------------------------------------------------------------------- apply
-@njit(_nrt=False, inline="always")
+@helper
 def delay_line_push(dl, t_send, seq, payload_row, base_delay, size_bytes, nm, rng, plan_state):
     """Plan a packet and enqueue its surviving copies; returns how many were enqueued (0-2).
 
@@ -724,7 +724,7 @@ def delay_line_push(dl, t_send, seq, payload_row, base_delay, size_bytes, nm, rn
     return k
 
 
-@njit(_nrt=False, inline="always")
+@helper
 def delay_line_pop(dl, t_now, out_seq, out_payload, out_release, max_n, out_flags):
     """Pop every copy with ``release <= t_now`` (at most ``max_n``), in (release, seq) order.
 

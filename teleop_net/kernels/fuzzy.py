@@ -10,11 +10,11 @@ with optional sigma-modification leakage.
 
 from __future__ import annotations
 
-from ..jit import njit
+from ..jit import model_helper, njit
 from .layout import N_MF
 
 
-@njit(inline="always")
+@model_helper
 def _tri_index(z, half_range):
     """Left membership index and weight of the right neighbour for z on the grid."""
     # grid position (z + range) / step, step = 2 range / (N_MF - 1); the reciprocal does
@@ -28,7 +28,7 @@ def _tri_index(z, half_range):
     return i, s - i
 
 
-@njit(inline="always")
+@model_helper
 def fuzzy_rules(qd, q, qd_range, q_range):
     """The (at most 4) active rules of s(Z) for one joint: (rule indices), (weights), as
     tuples (registers, not memory: the rule index feeds the weight loads directly)."""
@@ -39,7 +39,7 @@ def fuzzy_rules(qd, q, qd_range, q_range):
             ((1.0 - a) * (1.0 - c), (1.0 - a) * c, a * (1.0 - c), a * c))
 
 
-@njit(inline="always")
+@model_helper
 def fuzzy_output_and_update(theta_j, qd, q, qd_range, q_range, err, Lam, leak, theta_max, dt):
     """f^_j = theta_j^T s(Z_j) (57), then theta_j += dt Lambda s(Z_j) err (61)-(62).
 

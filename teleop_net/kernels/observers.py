@@ -15,24 +15,24 @@ All per joint on scalars; the caller sums over joints (observers watch the power
 
 from __future__ import annotations
 
-from ..jit import njit
+from ..jit import model_helper, njit
 
 
-@njit(inline="always")
+@model_helper
 def power_observer_channel_master0(u, v, B, M):
     """P_cm0(u_m, v_m): the part of (41) common to both observers."""
     k = 1.0 + B
     return 2.0 * u * u / k + 2.0 * v * v / (M * k) - (v - M * u) ** 2 / (M * k)
 
 
-@njit(inline="always")
+@model_helper
 def power_observer_channel_slave0(u, v, B, M):
     """P_cs0(u_s, v_s): the part of (42) common to both observers."""
     k = 1.0 + B
     return 2.0 * v * v / (B * k) + 2.0 * M * u * u / k - (v + M * u) ** 2 / (M * k)
 
 
-@njit(inline="always")
+@model_helper
 def passivity_gain_channel_master(P_cm, VV, floor, cap):
     """Gamma_cm (47): -P_cm / (V_m^T V_m) when P_cm < 0, else 0 (>= 0). Returns (G, capped)."""
     if P_cm >= 0.0:
@@ -43,7 +43,7 @@ def passivity_gain_channel_master(P_cm, VV, floor, cap):
     return G, False
 
 
-@njit(inline="always")
+@model_helper
 def passivity_gain_channel_slave(P_cs, II, floor, cap):
     """Gamma_cs (48): P_cs / (I_s^T I_s) when P_cs < 0, else 0 (<= 0). Returns (G, capped)."""
     if P_cs >= 0.0:
@@ -54,7 +54,7 @@ def passivity_gain_channel_slave(P_cs, II, floor, cap):
     return G, False
 
 
-@njit(inline="always")
+@model_helper
 def passivity_gain_master(P_m_net, VV_ou, floor, cap):
     """Gamma_m (53) on P_m - Gamma_cm V_m^T V_m: the net master power after the channel
     controller (the proof of Theorem 3.1 needs it >= 0). Returns (G >= 0, capped)."""
@@ -66,7 +66,7 @@ def passivity_gain_master(P_m_net, VV_ou, floor, cap):
     return G, False
 
 
-@njit(inline="always")
+@model_helper
 def passivity_gain_slave(P_s_net, II_ou, floor, cap):
     """Gamma_s (54) on P_s + Gamma_cs I_s^T I_s. Returns (G <= 0, capped)."""
     if P_s_net >= 0.0:

@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from teleop_net.jit import njit
+from teleop_net.jit import model_helper, njit
 
 # External model kinds.
 EXT_NONE = 0
@@ -167,7 +167,7 @@ def make_wall_params(q_wall: float = 0.3, k_wall: float = 200.0, d_wall: float =
     return ep
 
 
-@njit(inline="always")
+@model_helper
 def _smoothstep5(u):
     """Quintic 0->1 blend s(u) = 10u^3 - 15u^4 + 6u^5 and ds/du, clamped outside [0, 1]."""
     if u <= 0.0:
@@ -227,7 +227,7 @@ def human_reference(t, hp, q_ref_out, qd_ref_out):
         qd_ref_out[j] = qdr
 
 
-@njit(inline="always")
+@model_helper
 def human_reference_q(t, hp):
     """The reference angles q_ref(t) only (rad), as a tuple: what the plant's RK4 stages
     need (:func:`human_reference` also gives q_ref'); same expressions, no cosines."""
@@ -248,7 +248,7 @@ def human_reference_q(t, hp):
     return r0, r1, r2
 
 
-@njit(inline="always")
+@model_helper
 def _ref_joint_3sc(home, a, om, ph0, sn, cs, w_a, w_m, w_b, hh, h):
     """home + w amp sin(ph) at ph0, ph0 + om hh, ph0 + om h from sn, cs = sin, cos ph0, the
     two shifted phases by angle addition (:func:`~teleop_net.kernels.plant.sincos_shift`).
@@ -258,7 +258,7 @@ def _ref_joint_3sc(home, a, om, ph0, sn, cs, w_a, w_m, w_b, hh, h):
     return home + w_a * a * sn, home + w_m * a * sm, home + w_b * a * sb, sb, cb
 
 
-@njit(inline="always")
+@model_helper
 def _ref_weights3(t, hh, h, hp):
     tr = hp[HP_T_RAMP]
     w_a, _ = _smoothstep5(t / tr)
@@ -267,7 +267,7 @@ def _ref_weights3(t, hh, h, hp):
     return w_a, w_m, w_b
 
 
-@njit(inline="always")
+@model_helper
 def _ref_phases(t, hp):
     """The free-motion reference's angular frequencies 2 pi f_j and phases 2 pi f_j t +
     phase_j of the three joints (om0, om1, om2, ph0, ph1, ph2)."""
@@ -279,7 +279,7 @@ def _ref_phases(t, hp):
             om2 * t + hp[HP_PHASE + 2])
 
 
-@njit(inline="always")
+@model_helper
 def human_reference_q3(t, hh, h, hp):
     """:func:`human_reference_q` at t, t + hh and t + h (the times of one RK4 step with
     h = 2 hh), as three 3-tuples. Free motion: the sine of each joint's phase once at t
@@ -314,7 +314,7 @@ HREF_RESYNC = 64
 HREF_PHASE_RTOL = 1e-14
 
 
-@njit(inline="always")
+@model_helper
 def _carried_sincos(c, k, ph, ok):
     """(sin ph, cos ph): the carried pair of joint k if ``ok``, else libm."""
     if ok:
@@ -322,7 +322,7 @@ def _carried_sincos(c, k, ph, ok):
     return math.sin(ph), math.cos(ph)
 
 
-@njit(inline="always")
+@model_helper
 def human_reference_q3_carry(t, hh, h, hp, c, base):
     """:func:`human_reference_q3` for a caller that steps on in time: the sines and cosines
     of the phases at t + h (which the angle addition gives anyway) are kept in
@@ -361,7 +361,7 @@ def human_reference_q3_carry(t, hh, h, hp, c, base):
     return (a0, a1, a2), (m0, m1, m2), (b0, b1, b2)
 
 
-@njit(inline="always")
+@model_helper
 def wall_torque(q1, qd1, ep):
     """Wall reaction tau_e1 >= 0 on joint 1, N m (zero off contact; the wall only pushes)."""
     pen = q1 - ep[EP_Q_WALL]
@@ -421,7 +421,7 @@ FO_WORK_SIZE = 27  # M, C, g, f (24) and beta at the new sample (3)
 K_O_DEFAULT = 100.0
 
 
-@njit(inline="always")
+@model_helper
 def _momentum_beta_sc(x, s2, c2, s3, c3, pp):
     """p = M(q) q' and beta = C(q, q')^T q' - g(q) - f(q'), and the friction f(q'), as three
     3-tuples, from the sines and cosines of q2, q3 (s2 = sin q[1], ..., as the plant step
@@ -524,7 +524,7 @@ def force_observer_step(fo_state, x, tau_motor, pp, dt, K_O, est_out, work):
                            math.cos(x[2]), tau_motor, pp, dt, K_O, est_out)
 
 
-@njit(_nrt=False, inline="always")
+@model_helper
 def force_observer_step_sc(fo_state, x, s2, c2, s3, c3, tau_motor, pp, dt, K_O, est_out):
     """:func:`force_observer_step` with the sines and cosines of x[1], x[2] given: the plant
     step has them at its end state (``plant.PS_END_TRIG`` of its scratch), which is the

@@ -30,7 +30,7 @@ from llvmlite import ir as llvm_ir
 from numba import types
 from numba.extending import intrinsic
 
-from teleop_net.jit import model_kernel, njit
+from teleop_net.jit import model_helper, model_kernel, njit
 
 # ---------------------------------------------------------------------------------------
 # Plant parameter layout (pp). Masses in kg, inertias in kg m^2, lengths in m (names as in
@@ -119,7 +119,7 @@ def make_plant_work() -> np.ndarray:
 #   M22 = b22, M33 = b33, M23 = M32 = -a3/2 sin(q2 - q3), M12 = M13 = 0
 #   g2 = G2 cos q2, g3 = G3 sin q3, g1 = 0
 # ---------------------------------------------------------------------------------------
-@njit(inline="always")
+@model_helper
 def _m_coeffs(pp):
     ma = pp[PP_MA]
     mc = pp[PP_MC]
@@ -162,7 +162,7 @@ def _m_coeffs(pp):
     return a0, a1, a2, a3, b22, b33
 
 
-@njit(inline="always")
+@model_helper
 def _g_coeffs(pp):
     g0 = pp[PP_G0]
     G2 = 0.5 * g0 * (2.0 * pp[PP_L1] * pp[PP_MA] + 2.0 * pp[PP_L5] * pp[PP_MBE] + pp[PP_L1] * pp[PP_MC])
@@ -170,7 +170,7 @@ def _g_coeffs(pp):
     return G2, G3
 
 
-@njit(inline="always")
+@model_helper
 def plant_coeffs(pp):
     """The eight model coefficients (a0, a1, a2, a3, b22, b33, G2, G3) of M(q) and g(q).
 
@@ -182,7 +182,7 @@ def plant_coeffs(pp):
     return a0, a1, a2, a3, b22, b33, G2, G3
 
 
-@njit(inline="always")
+@model_helper
 def _model_terms_sc(s2, c2, s3, c3, co):
     """M11, M23, dM11/dq2, dM11/dq3, dM23/dq2, g2, g3 from s_i = sin q_i, c_i = cos q_i.
 
@@ -200,7 +200,7 @@ def _model_terms_sc(s2, c2, s3, c3, co):
     return m11, m23, dm2, dm3, dn, G2 * c2, G3 * s3
 
 
-@njit(inline="always")
+@model_helper
 def _model_terms(q2, q3, co):
     """:func:`_model_terms_sc` at (q2, q3): one sin/cos per angle (LLVM pairs them into a
     ``sincos``), four libm calls instead of the printed form's fourteen."""
@@ -217,7 +217,7 @@ SHIFT_SERIES_MAX = 0.1
 SHIFT_SHORT_MAX = 2.0 ** -7
 
 
-@njit(inline="always")
+@model_helper
 def sincos_shift(s0, c0, q0, d):
     """sin(q0 + d), cos(q0 + d) from s0 = sin q0, c0 = cos q0 (angle addition).
 
@@ -284,7 +284,7 @@ else:
 ROUND_SHIFT = 6755399441055744.0
 
 
-@njit(inline="always")
+@model_helper
 def _expm1_neg_parts(y):
     """(2^-n, expm1(-r)) with y = n ln2 + r, for 0 <= y <= TANH_ONE_BEYOND: the two parts
     of expm1(-y) = 2^-n expm1(-r) + (2^-n - 1) (:func:`expm1_neg`).
@@ -315,7 +315,7 @@ def _expm1_neg_parts(y):
     return s, em
 
 
-@njit(inline="always")
+@model_helper
 def expm1_neg(y):
     """expm1(-y) for 0 <= y <= TANH_ONE_BEYOND, inline (no libm call): 2^-n expm1(-r) +
     (2^-n - 1) from :func:`_expm1_neg_parts`. Agrees with libm's expm1 to ~1 ulp
@@ -324,7 +324,7 @@ def expm1_neg(y):
     return s * em + (s - 1.0)
 
 
-@njit(inline="always")
+@model_helper
 def smooth_sign(x):
     """tanh(x) as -e/(e + 2), e = expm1(-2|x|) (:func:`expm1_neg`, inline; 2|x| clamped at
     TANH_ONE_BEYOND, where tanh rounds to 1); agrees with numpy.tanh to a few ulp, exactly
@@ -332,7 +332,7 @@ def smooth_sign(x):
     return smooth_sign_scaled(x, 2.0)
 
 
-@njit(inline="always")
+@model_helper
 def smooth_sign_scaled(v, k):
     """tanh(k v / 2) for k > 0, as :func:`smooth_sign` computes it from y = k|v| (for the
     friction tanh(v / v0): k = 2 / v0, one multiplication on the chain from v).
@@ -350,7 +350,7 @@ def smooth_sign_scaled(v, k):
     return t if v >= 0.0 else -t
 
 
-@njit(inline="always")
+@model_helper
 def _stop_torque(q, qd, qmin, qmax, k, d):
     """Hard-stop torque of one joint (see :func:`joint_limit_torque`)."""
     tau = 0.0
@@ -486,14 +486,14 @@ def friction(qd, pp, f_out):
     f_out[0], f_out[1], f_out[2] = friction3(qd[0], qd[1], qd[2], pp)
 
 
-@njit(inline="always")
+@model_helper
 def friction3(v0, v1, v2, pp):
     """The friction torques of :func:`friction` at q' = (v0, v1, v2), as a tuple."""
     (a0, a1, a2), (b0, b1, b2) = friction_parts(v0, v1, v2, pp)
     return a0 + b0, a1 + b1, a2 + b2
 
 
-@njit(inline="always")
+@model_helper
 def friction_parts(v0, v1, v2, pp):
     """The viscous (F q') and Coulomb (f_c tanh(q'/v0)) parts of :func:`friction3`, as two
     3-tuples."""
@@ -503,7 +503,7 @@ def friction_parts(v0, v1, v2, pp):
              pp[PP_FC + 2] * smooth_sign_scaled(v2, k)))
 
 
-@njit(inline="always")
+@model_helper
 def same_friction(pp_a, pp_b):
     """True when two plant parameter sets have the same friction parameters (F, f_c, v0)."""
     for i in range(3):
@@ -613,7 +613,7 @@ from teleop_net.kernels.operator import (  # noqa: E402
 assert PS_FRIC - PS_HREF == HREF_SIZE
 
 
-@njit(inline="always")
+@model_helper
 def _accel(q0, q1, q2, v0, v1, v2, tau_motor, e0, e1, e2, pp, co):
     """q'' of (1)-(2) at one state, with the external torque (e0, e1, e2) given.
 
@@ -624,7 +624,7 @@ def _accel(q0, q1, q2, v0, v1, v2, tau_motor, e0, e1, e2, pp, co):
                      math.cos(q2), tau_motor, e0, e1, e2, pp, co)
 
 
-@njit(inline="always")
+@model_helper
 def _accel_sc(q0, q1, q2, v0, v1, v2, s1, c1, s2, c2, tau_motor, e0, e1, e2, pp, co):
     """:func:`_accel` with s1, c1, s2, c2 = sin/cos of q1, q2 given (q1, q2 are still used
     by the hard stops)."""
@@ -634,7 +634,7 @@ def _accel_sc(q0, q1, q2, v0, v1, v2, s1, c1, s2, c2, tau_motor, e0, e1, e2, pp,
                       f0, f1, f2, fb0, fb1, fb2, pp, co)
 
 
-@njit(inline="always")
+@model_helper
 def _accel_scf(q0, q1, q2, v0, v1, v2, s1, c1, s2, c2, tau_motor, e0, e1, e2, f0, f1, f2,
                fb0, fb1, fb2, pp, co):
     """:func:`_accel_sc` with the friction torques at (v0, v1, v2) given as two parts,
@@ -663,7 +663,7 @@ def _accel_scf(q0, q1, q2, v0, v1, v2, s1, c1, s2, c2, tau_motor, e0, e1, e2, f0
     return r0 * inv_m11, (b33 * r1 - m23 * r2) * inv_det, (b22 * r2 - m23 * r1) * inv_det
 
 
-@njit(inline="always")
+@model_helper
 def _ext(kind, q0, q1, q2, v0, v1, v2, ext_p, qr):
     """External torque as it enters the right side; ``qr`` the human reference at t."""
     if kind == EXT_HUMAN:
@@ -675,14 +675,14 @@ def _ext(kind, q0, q1, q2, v0, v1, v2, ext_p, qr):
     return 0.0, 0.0, 0.0
 
 
-@njit(inline="always")
+@model_helper
 def _qref(kind, t, ext_p):
     if kind == EXT_HUMAN:
         return human_reference_q(t, ext_p)
     return 0.0, 0.0, 0.0
 
 
-@njit(inline="always")
+@model_helper
 def _qref3(kind, t, hh, h, ext_p, work):
     """The human reference at t, t + hh, t + h (zeros for the other kinds); its phases
     carried in ``work[PS_HREF:]`` from step to step."""

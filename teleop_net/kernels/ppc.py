@@ -17,16 +17,16 @@ from __future__ import annotations
 
 import math
 
-from ..jit import njit
+from ..jit import model_helper, njit
 
 
-@njit(inline="always")
+@model_helper
 def performance_bound(t, A0, Ainf, L):
     """The performance function A(t) of (27)."""
     return (A0 - Ainf) * math.exp(-L * t) + Ainf
 
 
-@njit(inline="always")
+@model_helper
 def _rr(y, H):
     """R(y) (29, e(0) >= 0 branch) and R'(y), R''(y), R'''(y)."""
     a = 1.0 / (H + y)
@@ -82,7 +82,7 @@ def ppc_slope_limit(c, H, y0, lo, hi):
     return y
 
 
-@njit(inline="always")
+@model_helper
 def ppc_output(e, A, H, sign, d, x_clip, g_max, y_lo, y_hi):
     """PPC term d * dR * R(e/A) for one joint, slope-limited, and whether e violated the
     envelope.

@@ -22,7 +22,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ..jit import kernel, model_kernel
+from ..jit import kernel, model_helper, model_kernel
 from .fuzzy import fuzzy_output_and_update
 from .layout import (
     CP_A0, CP_AINF, CP_B_IMP, CP_B_WAVE, CP_BETA, CP_CHAN_PC_ON, CP_CONTROLLER, CP_D_PPC,
@@ -81,7 +81,7 @@ def make_side_state(x0, fo0, n_work: int = 0) -> SideState:
     )
 
 
-@kernel(inline="always")
+@model_helper
 def _accept_packets(cs, rx, n_rx, acc2, dt):
     """Keep the newest sample by sequence number; sum the squared waves of the accepted
     samples (the discrete (1 - T') w(t-T)^2 of the exact observers). Returns n accepted."""

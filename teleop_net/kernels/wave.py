@@ -9,22 +9,22 @@ from __future__ import annotations
 
 import math
 
-from ..jit import njit
+from ..jit import model_helper, njit
 
 
-@njit(inline="always")
+@model_helper
 def wave_forward(V_m, b):
     """u_m = sqrt(b/2) V_m, the wave the master sends (33)."""
     return math.sqrt(0.5 * b) * V_m
 
 
-@njit(inline="always")
+@model_helper
 def wave_backward(I_s, b, B):
     """v_s = B I_s / sqrt(2b), the wave the slave sends (34)."""
     return B * I_s / math.sqrt(2.0 * b)
 
 
-@njit(inline="always")
+@model_helper
 def decode_master(u_m, v_s_delayed, b, B):
     """Master side: from its own u_m and the received v_s(t - T2) return (v_m, I_m).
 
@@ -37,7 +37,7 @@ def decode_master(u_m, v_s_delayed, b, B):
     return v_m, I_m
 
 
-@njit(inline="always")
+@model_helper
 def decode_slave(u_m_delayed, v_s, b, B):
     """Slave side: from the received u_m(t - T1) and its own v_s return (u_s, V_s).
 
