@@ -6,7 +6,9 @@ conductor waits for their liveliness tokens, sends the common start, waits until
 token is gone, merges the folder into metrics and writes ``<out>/summary.json``
 (:func:`teleop_net.launcher.conduct`). Exit status 0 iff the run is ok, 1 if not, 2 on
 bad input (as every subcommand). Used by the ``conductor`` service of
-``docker/compose.yaml``.
+``docker/compose.yaml``. The run is registered like a launcher's (``<out>/launcher.json``,
+``<out>/../latest``: :mod:`teleop_net.runs`), so ``teleop-net dash`` on the same host
+attaches with no flags.
 """
 
 from __future__ import annotations
@@ -47,8 +49,16 @@ def cmd_conduct(args) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     if args.alive_timeout <= 0:
         raise InputError("--alive-timeout", str(args.alive_timeout), "must be > 0 seconds")
-    summary = launcher.conduct(site, exp, run_dir, netem=netem,
-                               alive_timeout_s=float(args.alive_timeout))
+    from . import runs
+    entry = runs.register(run_dir, site, args.site, by="conduct")   # for `teleop-net dash`
+    print(runs.attach_hint(entry), file=sys.stderr)
+    try:
+        summary = launcher.conduct(site, exp, run_dir, netem=netem,
+                                   alive_timeout_s=float(args.alive_timeout),
+                                   attach=launcher.attach_info(entry))
+    except BaseException:
+        runs.mark_ended(entry, False)
+        raise
     missing = _wait_role_summaries(run_dir, launcher.ROLES, args.files_timeout)
     if any(summary.get("roles", {}).get(r) is None for r in launcher.ROLES if r not in missing) \
             or "metrics" not in summary:
@@ -57,6 +67,7 @@ def cmd_conduct(args) -> int:
     summary["roles_missing"] = missing
     summary["ok"] = bool(not summary.get("interrupted") and "metrics" in summary and not missing)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    runs.mark_ended(entry, summary["ok"])
     if args.json:
         print(json.dumps(summary, default=str))
     else:

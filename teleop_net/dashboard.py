@@ -623,25 +623,58 @@ def run_dashboard_until(sess, keys, done_fn, duration_s: float | None = None,
     return snap
 
 
-def run_dash(site, refresh_hz: float = 10) -> Snapshot:
-    """``teleop-net dash``: watch the run of ``site`` (its ``run_id``) until Ctrl-C.
+def run_dash(site, refresh_hz: float = 10, done_fn=None) -> Snapshot:
+    """``teleop-net dash``: watch the run of ``site`` (its ``run_id``) until Ctrl-C (or
+    until ``done_fn()`` is true, e.g. the registered run ended).
 
-    For a ``teleop-net run`` on this host use the effective site it wrote,
-    ``runs/<id>/site.toml`` (its own run id and hub port).
+    For a ``teleop-net run`` on this host the effective site it wrote,
+    ``runs/<id>/site.toml`` (its own run id and hub port), is what
+    :func:`teleop_net.runs.attach_site` finds when no ``--site`` is given.
     """
     from . import transport
     keys = transport.Keys.of(site)
     snap = Snapshot(base=keys.base)
     with transport.open_session(site, "dash") as sess:
         try:
-            run_dashboard_until(sess, keys, lambda: False, refresh_hz=refresh_hz, snap=snap)
+            run_dashboard_until(sess, keys, done_fn or (lambda: False), refresh_hz=refresh_hz,
+                                snap=snap)
         except KeyboardInterrupt:
             pass
     return snap
 
 
+def watch_until_telemetry(site, timeout_s: float, roles=ROLES, poll_s: float = 0.05) -> Snapshot:
+    """Subscribe like the dashboard, without a screen, until every role of ``roles`` has
+    sent telemetry or ``timeout_s`` passed (``teleop-net dash --until-telemetry S``);
+    returns the snapshot (see :func:`snapshot_report`)."""
+    from . import transport
+    keys = transport.Keys.of(site)
+    snap = Snapshot(base=keys.base)
+    with transport.open_session(site, "dash") as sess:
+        attach(sess, keys, snap)
+        transport.wait_until(lambda: all(snap.n_msgs.get(r) for r in roles), timeout_s, poll_s)
+    return snap
+
+
+def snapshot_report(snap: Snapshot, now: float | None = None) -> dict:
+    """What a snapshot saw, as plain JSON: per role ``state``, ``n_msgs``, ``t_s`` (the
+    role's last run time), ``alive`` and ``fields`` (the keys of its last telemetry map);
+    ``bad_packets``."""
+    now = time.monotonic() if now is None else now
+    with snap.lock:
+        roles = {}
+        for r in ROLES:
+            d = snap.latest.get(r) or {}
+            t = _num(d.get("t"))
+            roles[r] = {"state": snap.state(r, now), "n_msgs": snap.n_msgs.get(r, 0),
+                        "t_s": t if math.isfinite(t) else None, "alive": snap.alive.get(r),
+                        "fields": sorted(d)}
+        return {"key_base": snap.base, "roles": roles, "bad_packets": snap.bad_packets}
+
+
 __all__ = [
     "Snapshot", "render_side", "render_link", "render_header", "render_compact", "make_layout",
-    "run_dashboard_until", "run_dash", "attach", "sparkline", "ACTIVE_STYLE", "SAFE_STYLE",
+    "run_dashboard_until", "run_dash", "watch_until_telemetry", "snapshot_report", "attach",
+    "sparkline", "ACTIVE_STYLE", "SAFE_STYLE",
     "GONE_STYLE",
 ]

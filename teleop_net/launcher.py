@@ -13,6 +13,11 @@ role saw in its own loop they make the summary's ``timeline``. The start instant
 written to ``runs/<id>/start.json``, so that a link restarted mid-run (``teleop-net link
 --join``) enters the run on its clock. Faults can be injected by the launcher itself
 (``--fault stop:ROLE@S[:DUR]``, ``kill:ROLE@S``, ``restart:link@S``, ``--restart-link-at S``).
+
+Each run is registered in ``runs/<id>/launcher.json`` (hub endpoint, run id, site file,
+launcher pid, start and end times) and ``runs/latest`` points at it
+(:mod:`teleop_net.runs`), so ``teleop-net dash`` in a second terminal attaches with no
+flags; the launcher prints that hint (``attach: ...``) on stderr when the run starts.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import runs
 from .errors import InputError
 from .rtloop import log
 
@@ -134,6 +140,8 @@ def run_local(args) -> dict:
     run_dir.mkdir(parents=True, exist_ok=True)
     site_path = run_dir / "site.toml"
     site_path.write_text(config.site_to_toml(site))
+    entry = runs.register(run_dir, site, site_path)   # `teleop-net dash` finds it from here
+    log("run", runs.attach_hint(entry, Path(args.runs_dir or site.record_dir)))
     faults = parse_faults(getattr(args, "fault", None) or [],
                           getattr(args, "restart_link_at", None), float(args.duration))
     procs: dict[str, subprocess.Popen] = {}
@@ -152,14 +160,24 @@ def run_local(args) -> dict:
         logs[f"{role}.{n}"] = f = open(run_dir / f"{role}.{n}.log", "wb")
         return subprocess.Popen(_child_cmd(role, args, run_id, run_dir, site_path, join=True),
                                 stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+    ok = None
     try:
-        return conduct(site, exp, run_dir, spawn=spawn, procs=procs,
-                       dash=getattr(args, "dash", False), netem=args.netem,
-                       faults=faults, respawn=respawn)
+        summary = conduct(site, exp, run_dir, spawn=spawn, procs=procs,
+                          dash=getattr(args, "dash", False), netem=args.netem,
+                          faults=faults, respawn=respawn, attach=attach_info(entry))
+        ok = bool(summary.get("ok"))
+        return summary
     finally:
         _stop_all(procs)
         for f in logs.values():
             f.close()
+        runs.mark_ended(entry, ok)
+
+
+def attach_info(entry) -> dict:
+    """The summary's ``attach`` field: where a Zenoh client finds the run."""
+    return {"endpoint": entry.endpoint, "key_base": entry.key_base,
+            "registry": entry.path, "site": entry.site}
 
 
 FAULT_RE = re.compile(r"^(stop|kill|restart):(master|slave|link)@([0-9.]+)(?::([0-9.]+))?$")
@@ -224,13 +242,14 @@ def _inject(faults, procs, events: RunEvents, respawn, stop: threading.Event) ->
 
 def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = False,
             netem: str | None = None, alive_timeout_s: float = ALIVE_TIMEOUT_S,
-            faults=(), respawn=None) -> dict:
+            faults=(), respawn=None, attach: dict | None = None) -> dict:
     """Wait for the roles' liveliness, start them together, watch, stop, merge.
 
     With ``procs`` (the launcher's children) the run ends when they have exited; without
     (roles started elsewhere: containers, other hosts) it ends when every role's
     liveliness token is gone after the start. The roles must write into ``run_dir``
-    (shared folder) for the merged metrics.
+    (shared folder) for the merged metrics. ``attach`` (how a client finds the run,
+    :func:`attach_info`) goes into the summary as is.
     """
     from . import codec, transport
 
@@ -239,6 +258,8 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
     keys = transport.Keys.of(site)
     summary: dict = {"run_id": site.run_id, "run_dir": str(run_dir),
                      "duration_s": float(exp.duration)}
+    if attach is not None:
+        summary["attach"] = attach
     interrupted = False
     watch_stop = threading.Event()
 

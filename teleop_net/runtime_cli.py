@@ -198,25 +198,73 @@ def add_commands(sub, add_experiment_flags) -> None:
 
     p = sub.add_parser("dash", help="live dashboard of a running job (until Ctrl-C)")
     p.add_argument("--site", default=None,
-                   help="site TOML; for a local 'teleop-net run' use runs/<id>/site.toml")
-    p.add_argument("--run-id", default=None, help="run id (default: the site's)")
+                   help="site TOML (default: the newest live 'teleop-net run' registered "
+                        "in --runs-dir, runs/<id>/launcher.json)")
+    p.add_argument("--run-id", default=None,
+                   help="run id (default: the site's); without --site: that registered run "
+                        "(or, if none is registered, the embedded default site with this id)")
+    p.add_argument("--runs-dir", default=None,
+                   help="where 'teleop-net run' registers its runs (default: runs)")
+    p.add_argument("--until-telemetry", type=float, default=None, metavar="SECONDS",
+                   help="no screen: wait until master, slave and link have sent telemetry "
+                        "(at most SECONDS), print what was seen, exit (0: all three seen)")
+    p.add_argument("--json", action="store_true",
+                   help="with --until-telemetry: print it as one JSON object")
     p.set_defaults(func=cmd_dash)
 
     p = sub.add_parser("report", help="PNG figures and summary.md of a run or sim folder")
-    p.add_argument("run_dir", metavar="RUN_DIR", help="a 'run' or 'sim --out' folder")
+    p.add_argument("run_dir", metavar="RUN_DIR", nargs="?", default=None,
+                   help="a 'run' or 'sim --out' folder (default: the newest run folder "
+                        "with recordings in --runs-dir)")
+    p.add_argument("--runs-dir", default=None, help="where to look without RUN_DIR (default: runs)")
     p.add_argument("--out", default=None, help="where to write (default RUN_DIR/report)")
     p.add_argument("--csv", action="store_true", help="also write master/slave/delays.csv")
     p.set_defaults(func=cmd_report)
 
 
 def cmd_dash(args) -> int:
-    from .dashboard import run_dash
-    run_dash(_site(args))
-    return 0
+    from . import dashboard, runs
+    if args.until_telemetry is not None and not args.until_telemetry > 0:
+        raise InputError("--until-telemetry", str(args.until_telemetry), "must be > 0 seconds")
+    site, entry, others = runs.attach_site(args.site, args.run_id,
+                                           args.runs_dir or runs.DEFAULT_RUNS_DIR)
+    ep = entry.endpoint if entry else runs.endpoint_of(site)[0]
+    print(f"dash: run {site.run_id}, zenoh endpoint {ep}, keys {site.key_prefix}/{site.run_id}/**"
+          + (f" (registered in {entry.path})" if entry else "")
+          + (f"; also live: {', '.join(e.run_id for e in others)}" if others else ""),
+          file=sys.stderr)
+    if args.until_telemetry is None:
+        watch = runs.LiveWatch(entry) if entry else None
+        dashboard.run_dash(site, done_fn=watch.done if watch else None)
+        if watch and watch.done():
+            print(f"dash: run {site.run_id} ended", file=sys.stderr)
+        return 0
+    snap = dashboard.watch_until_telemetry(site, args.until_telemetry)
+    rep = dashboard.snapshot_report(snap)
+    missing = [r for r, v in rep["roles"].items() if not v["n_msgs"]]
+    rep.update(run_id=site.run_id, endpoint=ep, registry=entry.path if entry else None,
+               ok=not missing)
+    if args.json:
+        from .cli import _print_json
+        _print_json(rep)
+    else:
+        from rich.console import Console
+        Console().print(dashboard.render_compact(snap))
+    if missing:
+        print(f"dash: no telemetry from {', '.join(missing)} within {args.until_telemetry:g} s",
+              file=sys.stderr)
+    return 0 if not missing else 1
 
 
 def cmd_report(args) -> int:
     from .report import make_report
+    if args.run_dir is None:
+        from . import runs
+        d, newer_live = runs.newest_run_dir(args.runs_dir or runs.DEFAULT_RUNS_DIR)
+        args.run_dir = str(d)
+        print(f"report: {d} (the newest run folder with recordings"
+              + (f"; still running: {', '.join(e.run_id for e in newer_live)}" if newer_live else "")
+              + ")", file=sys.stderr)
     if args.csv:
         from .recording import export_csv
         for path in export_csv(args.run_dir, args.out):
