@@ -160,7 +160,7 @@ def run_local(args) -> dict:
         logs[f"{role}.{n}"] = f = open(run_dir / f"{role}.{n}.log", "wb")
         return subprocess.Popen(_child_cmd(role, args, run_id, run_dir, site_path, join=True),
                                 stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
-    ok = None
+    ok = False   # stays so when the launcher fails before a summary
     try:
         summary = conduct(site, exp, run_dir, spawn=spawn, procs=procs,
                           dash=getattr(args, "dash", False), netem=args.netem,
