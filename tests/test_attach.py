@@ -17,7 +17,7 @@ import pytest
 from teleop_net import cli, config, runs
 from teleop_net.errors import InputError
 
-from proc_helpers import run_cli
+from proc_helpers import TN, run_cli
 
 # Cold JIT cache on a loaded 2-core machine: the roles compile for ~2 min before they are
 # alive, so every wait of the process test is generous.
@@ -49,17 +49,32 @@ print(json.dumps({"seen": seen, "teleop_net_imported": "teleop_net" in sys.modul
 '''
 
 
-async def _client(entry_path: Path, cwd: Path, wait_s: float) -> dict:
+async def _proc(cmd, cwd, timeout) -> tuple[int, str, str]:
+    """``cmd`` in ``cwd``: (returncode, stdout, stderr); killed on timeout or cancel."""
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-I", "-c", CLIENT, str(entry_path), str(wait_s), cwd=cwd,
-        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        *cmd, cwd=cwd, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
     try:
-        out, err = await asyncio.wait_for(proc.communicate(), wait_s + 60)
-    except asyncio.TimeoutError:
-        proc.kill()
+        out, err = await asyncio.wait_for(proc.communicate(), timeout)
+    except BaseException:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
         raise
-    assert proc.returncode == 0, err.decode()[-2000:]
+    return proc.returncode, out.decode(), err.decode()
+
+
+async def _client(entry_path: Path, cwd: Path, wait_s: float) -> dict:
+    rc, out, err = await _proc([sys.executable, "-I", "-c", CLIENT, str(entry_path), str(wait_s)],
+                               cwd, wait_s + 60)
+    assert rc == 0, err[-2000:]
     return json.loads(out)
+
+
+def _run_failed(run_dir: Path, run_result) -> str:
+    """What to say when the run ended before the attach was done."""
+    rc, out, err = run_result
+    logs = {p.name: p.read_text(errors="replace")[-600:] for p in sorted(run_dir.glob("*.log"))}
+    return f"the run ended first (rc {rc}): {err[-1500:]}\nrole logs: {logs}"
 
 
 @pytest.mark.slow
@@ -82,10 +97,16 @@ async def test_dash_and_a_plain_zenoh_client_attach_to_a_run_with_no_flags(tmp_p
 
     # (a) the dashboard, no --site, no --run-id, no --runs-dir: it finds the run itself;
     # (b) a zenoh-python client given only the registry file. Both while the run goes.
-    (rc, out, err), client = await asyncio.gather(
-        run_cli(["dash", "--until-telemetry", str(WAIT_S), "--json"], tmp_path,
-                timeout=PROC_TIMEOUT_S),
-        _client(latest, tmp_path, WAIT_S))
+    attach = asyncio.ensure_future(asyncio.gather(
+        _proc([*TN, "dash", "--until-telemetry", str(WAIT_S), "--json"], tmp_path,
+              PROC_TIMEOUT_S),
+        _client(latest, tmp_path, WAIT_S)))
+    await asyncio.wait({attach, run}, return_when=asyncio.FIRST_COMPLETED)
+    if not attach.done():                     # the run died (e.g. a role's start-up failed)
+        attach.cancel()
+        await asyncio.gather(attach, return_exceptions=True)
+        pytest.fail(_run_failed(runs_dir / entry["run_id"], run.result()))
+    (rc, out, err), client = attach.result()
     assert rc == 0, err[-2000:]
     rep = json.loads(out)                               # one JSON object on stdout
     assert rep["ok"] and rep["run_id"] == entry["run_id"]
