@@ -46,17 +46,13 @@ RUN if [ -s /host-ca.crt ]; then export PIP_CERT=/host-ca.crt; fi \
  && pip install --no-deps . \
  && rm -rf /app/build /app/*.egg-info
 
-# Pre-warm the numba cache so the roles do not compile at start: the lockstep
-# simulation compiles the control kernels, a short local run the real-time roles' (link
-# policy, node warm-up). teleop_net.jit puts the cache in $TELEOP_NET_CACHE/<hash of the
-# jitted sources>; a fixed path (not ~/.cache) so it is found whatever HOME or user a
-# container runs with. numba keys entries by CPU: on a machine with another CPU model
-# it silently compiles again (the first start is then slower, nothing else).
+# Pre-warm the numba cache so the roles do not compile at start: `teleop-net warm` compiles every runtime's kernels (simulator, node, link policy) once,
+# here, so containers start at once. teleop_net.jit puts the cache in
+# $TELEOP_NET_CACHE/<hash of the jitted sources>; a fixed path (not ~/.cache) so it is found
+# whatever HOME or user a container runs with. numba keys entries by CPU: on a machine with
+# another CPU model it silently compiles again (the first start is then slower, nothing else).
 ENV TELEOP_NET_CACHE=/opt/teleop-net/numba
-RUN teleop-net sim --duration 0.1 --profile constant_200ms > /dev/null \
- && teleop-net run --duration 0.2 --profile constant_200ms --no-dash --no-fifo \
-        --runs-dir /tmp/warm --json > /dev/null \
- && rm -rf /tmp/warm \
+RUN teleop-net warm \
  && chmod -R a+rwX /opt/teleop-net
 
 ENTRYPOINT ["teleop-net"]

@@ -133,6 +133,10 @@ def run_local(args) -> dict:
     if args.netem:
         from .netem import parse_netem
         parse_netem(args.netem, where="--netem")
+    # on a cold machine the three roles would each compile the same kernels at once: here,
+    # once, with the progress line; they then load them from the cache
+    from .warm import warm
+    warm()
     run_id = args.run_id or new_run_id()
     site = config.load_site(args.site) if args.site else config.default_site()
     site = config.for_local_run(site, run_id)

@@ -49,7 +49,7 @@ class LinkOptions:
     sched_fifo: bool = True
     priority: int = 80
     spin_s: float = 100e-6
-    start_timeout_s: float = 60.0
+    start_timeout_s: float = 180.0  # > the launcher's ALIVE_TIMEOUT_S (as node.START_TIMEOUT_S)
     telemetry: bool = True
     join: bool = False                 # enter a run already going (restart of the link)
     t_start_wall: float | None = None  # the run's start instant; default <out>/start.json

@@ -34,7 +34,7 @@ from .sim import Experiment, make_sides
 ROLES = {"master": ROLE_MASTER, "slave": ROLE_SLAVE}
 TELEMETRY_EVERY = 20      # ticks: 50 Hz
 MAX_RX_PER_TICK = 256
-START_TIMEOUT_S = 60.0
+START_TIMEOUT_S = 180.0  # > the launcher's ALIVE_TIMEOUT_S: the others may still be starting
 
 
 @dataclass

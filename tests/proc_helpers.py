@@ -12,7 +12,7 @@ import uuid
 TN = [sys.executable, "-m", "teleop_net.cli"]
 
 
-async def run_cli(args, cwd, timeout=240):
+async def run_cli(args, cwd, timeout=600):  # a loaded 2-core machine, cold cache
     """``teleop-net ARGS`` in ``cwd``; (returncode, stdout, stderr); killed on timeout."""
     proc = await asyncio.create_subprocess_exec(
         *TN, *args, cwd=cwd, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)

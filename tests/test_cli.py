@@ -11,7 +11,7 @@ import pytest
 TN = [sys.executable, "-m", "teleop_net.cli"]
 
 
-def tn(*args, cwd=None, timeout=120):
+def tn(*args, cwd=None, timeout=600):  # a loaded 2-core machine, cold cache
     return subprocess.run([*TN, *args], capture_output=True, text=True, cwd=cwd, timeout=timeout)
 
 

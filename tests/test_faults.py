@@ -155,7 +155,10 @@ async def test_sigstop_half_a_second(tmp_path, role):
         # the stopped loop: one stall of ~0.5 s, caught up by running the missed ticks
         rs = s["roles"][role]
         stop_t = t_stop_wall - json.loads((run_dir / "start.json").read_text())["t_start_wall"]
-        stalls = [x for x in rs["stalls"] if abs(x["t_s"] - stop_t) < MARGIN_S]
+        # the stall whose span (due time to the late run, loop time) holds the stop: on a
+        # loaded machine the loop may already be late when the signal lands
+        stalls = [x for x in rs["stalls"]
+                  if x["t_s"] - MARGIN_S <= stop_t <= x["t_s"] + x["late_ms"] / 1e3 + MARGIN_S]
         assert stalls, (stop_t, rs["stalls"])
         assert 450 <= max(x["late_ms"] for x in stalls) <= 500 + 1000, stalls
         assert sum(x["catchup_ticks"] for x in stalls) >= 400

@@ -110,7 +110,7 @@ def test_session_open_reports_missing_certificate_as_one_line(tmp_path):
 def test_missing_certificate_cli_exit_2(tmp_path):
     (tmp_path / "site.toml").write_text(TLS_SITE)
     r = subprocess.run([*TN, "master", "--site", str(tmp_path / "site.toml"), "--duration", "1",
-                        "--no-fifo"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+                        "--no-fifo"], capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert r.returncode == 2, r.stderr
     line = r.stderr.strip().splitlines()[-1]
     assert "site.toml" in line and "tls.root_ca" in line and "ca.crt" in line
