@@ -8,8 +8,13 @@ Every kernel is compiled with :data:`njit` from here, so the choice is made once
 * ``fastmath=False`` by default: exact IEEE semantics (no reassociation, no flush-to-zero).
   The link's delivery policy (:mod:`kernels.delayline`, inlined into the simulator's loop)
   must equal its plain-Python reference bit for bit, and does.
+* :func:`helper` / :func:`model_helper`: the small functions the kernels call are compiled
+  once each and inlined by LLVM (numba's ``forceinline``: the LLVM ``alwaysinline``
+  attribute), not by numba at IR level (``inline="always"``), which copied and re-typed
+  every callee at every call site: the first compile on a machine took ~2 min, now ~17 s
+  (BENCHMARKS.md, "Cold compile"). The price is a few per cent of the lockstep tick.
 * :func:`model_kernel`, the two per-tick model kernels (``plant_step``, ``side_tick``) and
-  what numba inlines into them, add :data:`MODEL_FASTMATH`: fused multiply-add (one
+  their helpers (:func:`model_helper`), add :data:`MODEL_FASTMATH`: fused multiply-add (one
   rounding instead of two), ``x / y`` as ``x * (1 / y)`` for a reused divisor, and no
   distinction of -0.0. Each changes a result by at most a few ulp (more accurate, for the
   FMA); no NaN/inf assumption (``nnan``/``ninf``) and no reassociation, so the NaN guards,
@@ -26,6 +31,7 @@ Cache location: numba's on-disk cache only checks the source file of the functio
 so a kernel that inlines code from another module kept running stale code after that module
 changed. The cache therefore lives in a folder named by a hash of every jitted source file
 (``$TELEOP_NET_CACHE`` or ``~/.cache/teleop-net/numba/<hash>``): any edit starts a fresh one.
+``teleop-net warm`` (:mod:`teleop_net.warm`) fills it up front.
 
 ``NUMBA_DISABLE_JIT=1`` turns every kernel into plain Python for coverage and debugging.
 """

@@ -2,7 +2,7 @@
 
 Port mapping (44): V_m = r_m, I_s = -r_s. The master sends u_m, the slave sends v_s; each
 side decodes what it receives so that V_s(t) = V_m(t - T1) and I_m(t) = I_s(t - T2) exactly,
-for any b, B > 0 and any delays. All functions work per joint on scalars (inlined by numba).
+for any b, B > 0 and any delays. All functions work per joint on scalars (inlined by LLVM into the kernels).
 """
 
 from __future__ import annotations
