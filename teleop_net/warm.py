@@ -66,6 +66,9 @@ class CompileProgress:
         self.lock = threading.Lock()
         self._listener = None
         self._outer = None
+        self.t_last = 0.0
+        self.reported = 0   # compiled and already reported by finish()
+        self._base = 0
 
     # numba event listener protocol
     def _on_start(self, ev):
@@ -80,6 +83,7 @@ class CompileProgress:
             self.depth -= 1
             disp = (ev.data or {}).get("dispatcher")
             self.done.add(id(disp) if disp is not None else len(self.done))
+            self.t_last = time.monotonic()
             self._line(self._name(ev))
 
     @staticmethod
@@ -107,6 +111,7 @@ class CompileProgress:
         from numba.core import event
         if CompileProgress._active is not None:
             self._outer = CompileProgress._active
+            self._base = self._outer.reported + len(self._outer.done)
             return self
         self._outer = None
         CompileProgress._active = self
@@ -130,18 +135,31 @@ class CompileProgress:
             return False
         CompileProgress._active = None
         event.unregister("numba:compile", self._listener)
-        if self.t0 is not None:
-            from . import jit
-            if self.tty:
-                self.stream.write("\r\033[K")
-            self.stream.write(f"compiled {len(self.done)} kernels in "
-                              f"{time.monotonic() - self.t0:.1f} s (cached in {jit.cache_dir()})\n")
-            self.stream.flush()
+        self.finish()
         return False
+
+    def finish(self) -> None:
+        """Write the closing line now if anything compiled since the last one (the
+        launcher, after its warm-up, before the run)."""
+        target = self._outer or self
+        with target.lock:
+            if target.t0 is None or target.depth:
+                return
+            from . import jit
+            if target.tty:
+                target.stream.write("\r\033[K")
+            target.stream.write(f"compiled {len(target.done)} kernels in "
+                                f"{target.t_last - target.t0:.1f} s (cached in {jit.cache_dir()})\n")
+            target.stream.flush()
+            target.reported += len(target.done)
+            target.done.clear()
+            target.t0 = None
 
     @property
     def compiled(self) -> int:
-        return len((self._outer or self).done)
+        """Kernels compiled while this block ran."""
+        target = self._outer or self
+        return target.reported + len(target.done) - self._base
 
 
 def _warm_sim() -> None:
@@ -187,6 +205,8 @@ def warm(stream=None) -> dict:
     with CompileProgress(stream) as prog:
         for _name, step in STEPS:
             step()
+        compiled = prog.compiled
+        prog.finish()
     from . import jit
-    return {"compiled": prog.compiled, "kernels": count_kernels(),
+    return {"compiled": compiled, "kernels": count_kernels(),
             "seconds": round(time.monotonic() - t0, 3), "cache_dir": jit.cache_dir()}
