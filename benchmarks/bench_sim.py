@@ -16,7 +16,16 @@ Run from the repo root::
 (d) the per-kernel breakdown (:mod:`benchmarks.bench_kernels`);
 (e) with ``--baseline DIR`` (a copy of an earlier tree holding ``teleop_net/``): (a) and (d)
     of that tree too, in child processes of the same run (``PYTHONPATH=DIR``), interleaved
-    with the current tree's repeats, for a side-by-side before/after on the same machine state.
+    with the current tree's repeats, for a side-by-side before/after on the same machine state;
+(f) end to end (issue 12), ``--e2e-duration`` simulated s (default 300) of the CLI's default
+    experiment: in one process, each run's kernel (``_lockstep``), set-up (the rest of
+    ``run_experiment`` before it), post-processing (``operator_reference`` +
+    ``compute_metrics`` + counters, and the JSON text as ``cli._print_json`` builds it),
+    post-processing as a fraction of the kernel; then ``teleop-net sim --duration D --json``
+    as a subprocess (warm cache), wall time, and ``--duration 0.001`` (start-up: imports,
+    cache load, profile) beside it; with ``--e2e-out``, ``--out DIR`` runs too (their write
+    time reported separately). ``--e2e-only`` runs just (f); with ``--baseline``, (f)'s
+    in-process part of that tree too (child process, interleaved).
 
 Times are wall clock (``perf_counter``); the thread's CPU time (``thread_time``, which
 excludes time the scheduler gave the core to another process) is reported alongside.
@@ -144,6 +153,125 @@ def time_warmup(ctrl: str) -> dict:
     return res
 
 
+_E2E_SNIPPET = r"""
+import contextlib, io, json, sys, time
+from teleop_net import cli, metrics, sim
+T = {{}}
+def timed(key, f):
+    def g(*a):
+        t = time.perf_counter()
+        r = f(*a)
+        T[key] = T.get(key, 0.0) + time.perf_counter() - t
+        return r
+    return g
+sim._lockstep = timed("kernel", sim._lockstep)
+sim.operator_reference = timed("post", sim.operator_reference)
+sim.compute_metrics = timed("post", sim.compute_metrics)
+sim.run_experiment(sim.make_experiment("proposed", "slow_varying", "free", 0.01, 0))  # warm
+out = []
+for _ in range({repeats}):
+    T.clear()
+    exp = sim.make_experiment("proposed", "slow_varying", "free", {duration}, 0)
+    t0 = time.perf_counter()
+    res = sim.run_experiment(exp)
+    t1 = time.perf_counter()
+    with contextlib.redirect_stdout(io.StringIO()):
+        cli._print_json({{"config": {{}}, "metrics": res.metrics}})
+    t2 = time.perf_counter()
+    post = T["post"] + (t2 - t1)
+    out.append({{"kernel_s": T["kernel"], "post_s": post, "json_s": t2 - t1,
+                "setup_s": (t1 - t0) - T["kernel"] - T["post"], "total_s": t2 - t0}})
+    del res
+print("CHILD_JSON " + json.dumps(out))
+"""
+
+
+def time_post_child(duration: float, repeats: int, tree: str | None) -> list:
+    """(f), in-process part: per run kernel / set-up / post-processing, in a child process
+    of ``tree`` (a directory holding teleop_net/) or of this one."""
+    env = dict(os.environ)
+    env.pop("NUMBA_DISABLE_JIT", None)
+    cwd = HERE
+    if tree:
+        env["PYTHONPATH"] = tree
+        cwd = tree
+    out = subprocess.run([sys.executable, "-c", _E2E_SNIPPET.format(duration=duration, repeats=repeats)],
+                         cwd=cwd, env=env, check=True, capture_output=True, text=True).stdout
+    return json.loads([x for x in out.splitlines() if x.startswith("CHILD_JSON ")][-1].split(" ", 1)[1])
+
+
+def time_cli(duration: float, out_dir: str | None = None, tree: str | None = None) -> float:
+    """(f): wall time of ``teleop-net sim --duration D --json`` [--out DIR] as a subprocess
+    (``python -m teleop_net.cli``, what the console script runs), of ``tree`` or this one."""
+    cmd = [sys.executable, "-m", "teleop_net.cli", "sim", "--duration", f"{duration:g}", "--json"]
+    if out_dir:
+        cmd += ["--out", out_dir]
+    env = dict(os.environ)
+    env.pop("NUMBA_DISABLE_JIT", None)
+    if tree:
+        env["PYTHONPATH"] = tree
+    t0 = time.perf_counter()
+    subprocess.run(cmd, cwd=tree or HERE, env=env, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def end_to_end(duration: float, repeats: int, with_out: bool, baseline: str | None) -> dict:
+    """(f): the in-process breakdown and the CLI wall times, interleaved, medians."""
+    trees = [("after", None)] + ([("before", baseline)] if baseline else [])
+    for _, tree in trees:
+        time_cli(0.001, tree=tree)  # the caches warm (a compile, if cold, is not timed)
+    post = {k: [] for k, _ in trees}
+    cli_runs = {"sim": [], "start": [], "out": [], "sim_before": []}
+    for _ in range(repeats):
+        for k, tree in trees:
+            post[k] += time_post_child(duration, 1, tree)
+        cli_runs["sim"].append(time_cli(duration))
+        if baseline:
+            cli_runs["sim_before"].append(time_cli(duration, tree=baseline))
+        cli_runs["start"].append(time_cli(0.001))
+        if with_out:
+            with tempfile.TemporaryDirectory(prefix="tn-bench-out-") as d:
+                cli_runs["out"].append(time_cli(duration, os.path.join(d, "run")))
+    med = statistics.median
+    res = {"duration_s": duration, "repeats": repeats, "in_process": {}}
+    for k, runs in post.items():
+        r = {f: med([x[f] for x in runs]) for f in runs[0]}
+        r["post_over_kernel"] = med([x["post_s"] / x["kernel_s"] for x in runs])
+        r["kernel_x_real_time"] = duration / r["kernel_s"]
+        res["in_process"][k] = r
+    res["cli_s"] = med(cli_runs["sim"])
+    res["cli_min_s"] = min(cli_runs["sim"])
+    res["cli_x_real_time"] = duration / res["cli_s"]
+    res["startup_s"] = med(cli_runs["start"])
+    if cli_runs["sim_before"]:
+        res["cli_before_s"] = med(cli_runs["sim_before"])
+        res["cli_before_x_real_time"] = duration / res["cli_before_s"]
+    if cli_runs["out"]:
+        res["cli_out_s"] = med(cli_runs["out"])
+        res["out_write_s"] = res["cli_out_s"] - res["cli_s"]
+    return res
+
+
+def print_end_to_end(e: dict) -> None:
+    d = e["duration_s"]
+    print(f"\nEnd to end, `teleop-net sim --duration {d:g} --json` (proposed, slow_varying, free), "
+          f"medians of {e['repeats']}, interleaved:\n")
+    print("| in one process | " + " | ".join(e["in_process"]) + " |")
+    print("|---|" + "---|" * len(e["in_process"]))
+    for key, label in (("kernel_s", "kernel (`_lockstep`) [s]"), ("setup_s", "set-up [s]"),
+                       ("post_s", "post-processing (reference, metrics, JSON) [s]"),
+                       ("json_s", "of which JSON [s]"), ("total_s", "total [s]"),
+                       ("post_over_kernel", "post-processing / kernel"),
+                       ("kernel_x_real_time", "kernel x real time")):
+        print(f"| {label} | " + " | ".join(f"{r[key]:.3f}" if key != "kernel_x_real_time"
+                                          else f"{r[key]:.0f}x" for r in e["in_process"].values()) + " |")
+    print(f"\nCLI subprocess (warm cache): {e['cli_s']:.2f} s (min {e['cli_min_s']:.2f}) = "
+          f"**{e['cli_x_real_time']:.0f}x** real time; `--duration 0.001` (start-up) {e['startup_s']:.2f} s"
+          + (f"; with `--out`: {e['cli_out_s']:.2f} s (write {e['out_write_s']:.2f} s)" if "cli_out_s" in e else "")
+          + (f"; before (--baseline): {e['cli_before_s']:.2f} s = {e['cli_before_x_real_time']:.0f}x"
+             if "cli_before_s" in e else "") + ".")
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=60.0, help="simulated s per jitted run")
@@ -154,6 +282,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--baseline", help="directory holding an earlier teleop_net/ (before/after)")
     ap.add_argument("--rounds", type=int, default=3,
                     help="with --baseline: interleaved rounds of --repeats runs per tree")
+    ap.add_argument("--e2e-duration", type=float, default=300.0,
+                    help="simulated s of the end-to-end runs (f)")
+    ap.add_argument("--e2e-repeats", type=int, default=5)
+    ap.add_argument("--e2e-out", action="store_true", help="(f) also with --out DIR")
+    ap.add_argument("--e2e-only", action="store_true", help="run only (f)")
     ap.add_argument("--_child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args._child:
@@ -163,6 +296,15 @@ def main(argv=None) -> dict:
     ctrls = args.controller or ["proposed"]
     cmd = " ".join([os.path.relpath(sys.executable, HERE), "-m", "benchmarks.bench_sim"] + sys.argv[1:])
     info = machine()
+    if args.e2e_only:
+        e2e = end_to_end(args.e2e_duration, args.e2e_repeats, args.e2e_out, args.baseline)
+        print(f"Machine: {info['cpu']}, {info['cpus']} CPUs; Python {info['python']}, numba "
+              f"{info['numba']}, numpy {info['numpy']}.")
+        print(f"Command: `{cmd}`")
+        print_end_to_end(e2e)
+        result = {"machine": info, "command": cmd, "end_to_end": e2e}
+        print("BENCH_JSON " + json.dumps(result))
+        return result
     rows = []
     for c in ctrls:
         jit = time_jitted(c, args.duration, args.repeats)
@@ -214,8 +356,10 @@ def main(argv=None) -> dict:
     print("|---|" + "---|" * len(kern))
     for k in kern["after"]:
         print(f"| {k} | " + " | ".join(f"{kern[x].get(k, float('nan')):.0f}" for x in kern) + " |")
+    e2e = end_to_end(args.e2e_duration, args.e2e_repeats, args.e2e_out, args.baseline)
+    print_end_to_end(e2e)
     result = {"machine": info, "command": cmd, "rows": rows, "warmup": warm, "kernels": kern,
-              "before_after": before_after}
+              "before_after": before_after, "end_to_end": e2e}
     print("BENCH_JSON " + json.dumps(result))
     return result
 
