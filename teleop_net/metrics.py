@@ -52,8 +52,9 @@ def operator_reference(scenario: int, n: int, dt: float, hp: np.ndarray | None =
     """The operator model's intended motion q_ref(t) at the n ticks t = k dt [rad], shape
     (n, 3) (Fortran order: each joint's column contiguous):
     :func:`teleop_net.kernels.operator.human_reference` evaluated with numpy over all
-    ticks at once, the same expressions in the same order (equal to the kernel's values
-    to the last bit where numpy's ``sin`` is libm's; tests/test_metrics.py).
+    ticks at once, the same expressions in the same order: equal to the kernel's values
+    to the last bit or one ulp (numpy's ``sin``, the kernel's FMA contraction;
+    tests/test_metrics.py).
     ``hp``: human parameters (default ``make_human_params(scenario)``)."""
     from .kernels.operator import (
         HP_AMP, HP_FREQ, HP_PHASE, HP_Q_HOME, HP_Q_PUSH, HP_SCENARIO, HP_T_MOVE, HP_T_OFF,

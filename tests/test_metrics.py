@@ -187,8 +187,9 @@ def test_operator_reference_is_human_reference_per_tick(scenario, n, dt):
     old = ref_operator_reference(scenario, n, dt)
     new = metrics.operator_reference(scenario, n, dt)
     assert new.shape == old.shape == (n, 3)
+    # the same expressions; numpy's sin against libm's and the kernel's compile flags
+    # (contraction) differ in the last bit at most (seen: <= 6e-16 at 300 000 ticks)
     assert np.allclose(new, old, rtol=0.0, atol=1e-12)
-    assert np.array_equal(new, old)  # numpy's sin is libm's here: the same bits
 
 
 def test_operator_reference_takes_other_human_parameters():
