@@ -94,30 +94,20 @@ def cmd_paper(args) -> int:
     from .paper import markdown_table, rich_table, run_paper
     from rich.console import Console
     err = Console(stderr=True)
-    with err.status("running the seed's experiments") as status:
-        rows = run_paper(_duration(args.duration), args.seed,
-                         progress=lambda e, c: status.update(f"done {e} {c}"))
+    # the shipped sweep spec teleop_net/data/paper_sweep.toml, on the sweep machinery
+    rows = run_paper(_duration(args.duration), args.seed, workers=args.workers,
+                     scheduler=args.scheduler, out=args.out, show_progress=True)
     md = markdown_table(rows)
     if args.out:
         out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
         (out / "paper.md").write_text(md + "\n")
-        from .recording import write_run
-        for r in rows:
-            res = r["result"]
-            name = f"{r['experiment']}__{r['controller'].replace(',', '_').replace('=', '-')}"
-            write_run(out / name, "sim", {"controller": r["controller"], "profile": r["profile"],
-                                          "scenario": r["scenario"], "duration_s": res.experiment.duration,
-                                          "seed": args.seed, "dt_s": res.experiment.dt},
-                      res.metrics, {"master": res.rec_m, "slave": res.rec_s}, res.delays)
         if not getattr(args, "no_figures", False):   # teleop_net.report per run folder
             from rich.progress import Progress
             from .report import make_report
             with Progress(console=err, transient=True) as pb:
                 task = pb.add_task("figures", total=len(rows))
                 for r in rows:
-                    name = f"{r['experiment']}__{r['controller'].replace(',', '_').replace('=', '-')}"
-                    make_report(out / name, progress=False)
+                    make_report(r["run_dir"], progress=False)
                     pb.advance(task)
     if args.json:
         _print_json({"rows": [{k: r[k] for k in ("experiment", "profile", "scenario", "controller",
@@ -126,6 +116,22 @@ def cmd_paper(args) -> int:
         print(md)
     else:
         Console().print(rich_table(rows))
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    """``sweep SPEC.toml`` runs a sweep; ``sweep report RESULTS`` plots one."""
+    from .sweep import cli_report, cli_run
+    if args.target == "report":
+        if not args.results:
+            raise InputError("sweep report", "RESULTS", "give a results file or sweep folder")
+        summary = cli_report(args)
+    elif args.results:
+        raise InputError("sweep", args.results, "unexpected argument (sweep SPEC.toml [flags])")
+    else:
+        summary = cli_run(args)
+    if args.json:
+        _print_json(summary)
     return 0
 
 
@@ -187,7 +193,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--markdown", action="store_true", help="print the table as markdown")
     p.add_argument("--out", default=None, help="write paper.md and one run folder per row")
     p.add_argument("--no-figures", action="store_true", help="with --out: skip the report figures")
+    p.add_argument("--workers", type=int, default=None,
+                   help="sweep workers (default: all cores; 0: in this process)")
+    p.add_argument("--scheduler", default=None, help="tcp://HOST:PORT of a running dask scheduler")
     p.set_defaults(func=cmd_paper)
+
+    p = sub.add_parser("sweep", help="many lockstep experiments from a TOML spec on dask "
+                                     "(sweep SPEC.toml | sweep report RESULTS)")
+    p.add_argument("target", help="SPEC.toml, or 'report'")
+    p.add_argument("results", nargs="?", help="report: results file or sweep folder")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: all cores; 0: in this process)")
+    p.add_argument("--scheduler", default=None, help="tcp://HOST:PORT of a running dask scheduler")
+    p.add_argument("--out", default=None, help="sweep folder (default sweeps/<spec name>); "
+                                               "report: figures folder (default RESULTS/report)")
+    p.add_argument("--dry-run", action="store_true", help="count and time estimate only")
+    p.add_argument("--yes", action="store_true", help="run a sweep of any size")
+    p.add_argument("--batch", type=int, default=None, help="experiments per dask task")
+    p.add_argument("--format", choices=["parquet", "csv"], default=None,
+                   help="results format (default parquet; csv where pyarrow is absent)")
+    p.add_argument("--retry-failed", action="store_true", help="rerun rows with an error")
+    p.add_argument("--keep-runs", action="store_true", help="write OUT/runs/<exp_id> run folders")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--metric", action="append", default=None, help="report: metric (repeatable)")
+    p.add_argument("--x", default=None, help="report: axis along x")
+    p.add_argument("--y", default=None, help="report: axis along y")
+    p.add_argument("--agg", default="mean", choices=["mean", "median", "min", "max"],
+                   help="report: over the other swept axes")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("profiles", help="list, show or generate delay profiles")
     p.add_argument("action", choices=["list", "show", "generate"])

@@ -1,21 +1,21 @@
 """The seed's four experiments (section 5): slow/sharp delays x free/contact, each with
-the proposed scheme against the paper's baseline for it, plus classic wave variables."""
+the proposed scheme against the paper's baseline for it, plus classic wave variables.
+
+The experiments are a sweep spec that ships with the package (``data/paper_sweep.toml``),
+run by the sweep machinery (:mod:`teleop_net.sweep`: dask workers, or this process with
+``workers=0``)."""
 
 from __future__ import annotations
 
 import math
+import shutil
+import tempfile
+from pathlib import Path
 
 from .metrics import headline
-from .sim import make_experiment, run_experiment
 
 DURATION_S = 20.0
-EXPERIMENTS = (
-    # (name, profile, scenario, controllers); first is the seed's, second its baseline
-    ("slow-free", "slow_varying", "free", ("proposed", "pd-d", "wave", "proposed,observer=paper")),
-    ("slow-contact", "slow_varying", "contact", ("proposed", "pd-d", "wave", "proposed,observer=paper")),
-    ("sharp-free", "sharp_varying", "free", ("proposed", "wave-tdpa", "wave", "proposed,observer=paper")),
-    ("sharp-contact", "sharp_varying", "contact", ("proposed", "wave-tdpa", "wave", "proposed,observer=paper")),
-)
+SPEC = Path(__file__).resolve().parent / "data" / "paper_sweep.toml"
 COLUMNS = (
     ("e_ps_rms", "e_ps rms", "{:.3f}"), ("e_ps_max", "e_ps max", "{:.3f}"),
     ("e_pm_rms", "e_pm rms", "{:.3f}"), ("e_ts_rms", "e_ts rms", "{:.3f}"),
@@ -27,28 +27,69 @@ COLUMNS = (
 )
 
 
-def run_paper(duration: float = DURATION_S, seed: int = 0, progress=None) -> list[dict]:
-    """Run every experiment; one row (dict) per (experiment, controller)."""
+def paper_points(duration: float = DURATION_S, seed: int = 0):
+    """The experiments of the shipped spec, with ``duration`` and ``seed``."""
+    from .sweep import expand, load_spec
+    return expand(load_spec(SPEC, overrides={"duration": duration, "seed": seed}))
+
+
+def experiment_name(point) -> str:
+    """``slow-free``, ``sharp-contact``, ...: the spec's label and the scenario."""
+    return f"{point.label}-{point.scenario}"
+
+
+def run_dir_name(point) -> str:
+    return f"{experiment_name(point)}__{point.controller.replace(',', '_').replace('=', '-')}"
+
+
+def paper_headline(metrics: dict, controller_name: str) -> dict:
+    """The table's values of one row (:func:`teleop_net.metrics.headline` and more)."""
+    m = metrics
+    h = headline(m)
+    h["chatter"] = max(m["chatter_p99_Nm_master"], m["chatter_p99_Nm_slave"])
+    h["ratio"] = m["contact_force_ratio"]
+    # ports under passivity control (wave-tdpa has no master/slave controllers;
+    # pd-d and wave have no observers at all)
+    ports = ["min_P_cm_star", "min_P_cs_star"]
+    if controller_name == "proposed":
+        ports += ["min_P_m_star", "min_P_s_star"]
+    h["min_power"] = (min(m[k] for k in ports)
+                      if controller_name in ("proposed", "wave-tdpa") else math.nan)
+    return h
+
+
+def run_paper(duration: float = DURATION_S, seed: int = 0, progress=None, *,
+              workers: int | None = None, scheduler: str | None = None, out=None,
+              show_progress: bool = False) -> list[dict]:
+    """Run every experiment; one row (dict) per (experiment, controller), in the spec's
+    order. ``progress(experiment, controller)`` is called as each one finishes. ``out``:
+    write each experiment's run folder there (and the sweep table, ``results.parquet``)."""
+    from .sweep import run_sweep
+    points = paper_points(duration, seed)
+    metrics = {}
+
+    def done(point, row, m):
+        if m is None:
+            raise RuntimeError(f"paper: {experiment_name(point)} {point.controller}: {row['error']}")
+        metrics[point.exp_id] = m
+        if progress:
+            progress(experiment_name(point), point.controller)
+
+    run_for = (lambda p: str(Path(out) / run_dir_name(p))) if out else None
+    with tempfile.TemporaryDirectory(prefix="teleop-paper-") as tmp:
+        summary = run_sweep(points, tmp, workers=workers, scheduler=scheduler,
+                            run_dir_for=run_for, progress=show_progress, spec_name="paper",
+                            on_done=done)
+        if out:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            shutil.copy(summary.results, Path(out) / Path(summary.results).name)
     rows = []
-    for name, profile, scenario, controllers in EXPERIMENTS:
-        for ctrl in controllers:
-            exp = make_experiment(ctrl, profile, scenario, duration, seed)
-            res = run_experiment(exp)
-            m = res.metrics
-            h = headline(m)
-            h["chatter"] = max(m["chatter_p99_Nm_master"], m["chatter_p99_Nm_slave"])
-            h["ratio"] = m["contact_force_ratio"]
-            # ports under passivity control (wave-tdpa has no master/slave controllers;
-            # pd-d and wave have no observers at all)
-            ports = ["min_P_cm_star", "min_P_cs_star"]
-            if res.experiment.controller.name == "proposed":
-                ports += ["min_P_m_star", "min_P_s_star"]
-            h["min_power"] = (min(m[k] for k in ports)
-                              if res.experiment.controller.name in ("proposed", "wave-tdpa") else math.nan)
-            rows.append({"experiment": name, "profile": profile, "scenario": scenario,
-                         "controller": ctrl, "headline": h, "metrics": m, "result": res})
-            if progress:
-                progress(name, ctrl)
+    for p in points:
+        m = metrics[p.exp_id]
+        rows.append({"experiment": experiment_name(p), "profile": p.profile,
+                     "scenario": p.scenario, "controller": p.controller,
+                     "headline": paper_headline(m, p.controller_name), "metrics": m,
+                     "run_dir": run_for(p) if run_for else None})
     return rows
 
 
