@@ -1,4 +1,4 @@
-"""metrics: the block-wise compute_metrics and the vectorised operator_reference against
+"""metrics: the jitted compute_metrics and the vectorised operator_reference against
 the plain per-column numpy code they replaced (kept here, verbatim, as the reference) and
 against the kernel's human_reference called tick by tick."""
 
@@ -147,8 +147,8 @@ def ref_compute_metrics(rec_m: np.ndarray, rec_s: np.ndarray, delays: np.ndarray
 
 # ---- comparison ------------------------------------------------------------------------
 
-REL = 1e-12  # the bound the rewrite promises; the sums are in the old order (bit-exact),
-ABS = 1e-300  # only the chatter mean is summed per block (~1e-16 relative)
+REL = 1e-12  # the bound the rewrite promises; the sums are in the old order (bit-exact)
+ABS = 1e-300
 
 
 def _assert_same(new: dict, old: dict, path="metrics"):
@@ -207,7 +207,7 @@ def test_operator_reference_takes_other_human_parameters():
 
 # ---- compute_metrics on simulated runs -------------------------------------------------
 
-RUNS = [  # (controller, profile, scenario, duration): > 1 block, odd tick counts, both halves
+RUNS = [  # (controller, profile, scenario, duration): odd tick counts, both halves
     ("proposed", "slow_varying", "free", 12.3),
     ("proposed", "sharp_varying", "contact", 14.0),
     ("wave-tdpa", "sharp_varying", "contact", 9.001),
@@ -231,16 +231,34 @@ def test_run_metrics_equal_the_per_column_reference(run):
     _assert_same(run.metrics, old)  # what run_experiment reports, every key
 
 
-@pytest.mark.parametrize("block", [1, 7, 64, 1000])
-def test_block_size_does_not_change_the_metrics(run, monkeypatch, block):
+@pytest.mark.parametrize("rows", [1, 2, 7, 64, 1000, 2500])
+def test_short_prefixes_of_a_run(run, rows):
     n = len(run.rec_m)
     q_ref = metrics.operator_reference(SCENARIOS[run.experiment.scenario], n, DT)
-    want = ref_compute_metrics(run.rec_m[:2500], run.rec_s[:2500], run.delays[:2500], DT,
-                               q_ref[:2500])
-    monkeypatch.setattr(metrics, "BLOCK_ROWS", block)
-    got = metrics.compute_metrics(run.rec_m[:2500], run.rec_s[:2500], run.delays[:2500], DT,
-                                  q_ref[:2500])
+    want = ref_compute_metrics(run.rec_m[:rows], run.rec_s[:rows], run.delays[:rows], DT,
+                               q_ref[:rows])
+    got = metrics.compute_metrics(run.rec_m[:rows], run.rec_s[:rows], run.delays[:rows], DT,
+                                  q_ref[:rows])
     _assert_same(got, want)
+
+
+def test_other_array_types_are_accepted():
+    """Read-only, strided, float32 or Fortran-ordered recordings: the same metrics as the
+    plain float64 copies (the jitted pass is compiled for one array type only)."""
+    m, s, d, q = _synthetic(3000, seed=5)
+    want = ref_compute_metrics(m, s, d, DT, q)
+    ro_m, ro_s = m.copy(), s.copy()
+    ro_m.setflags(write=False)
+    ro_s.setflags(write=False)
+    _assert_same(metrics.compute_metrics(ro_m, ro_s, d, DT, q), want)
+    _assert_same(metrics.compute_metrics(np.asfortranarray(m), s, d, DT, np.asfortranarray(q)),
+                 want)
+    wide = np.zeros((3000, 2 * REC_WIDTH))
+    wide[:, ::2] = m
+    _assert_same(metrics.compute_metrics(wide[:, ::2], s, d, DT, q), want)
+    m32 = m.astype(np.float32)
+    _assert_same(metrics.compute_metrics(m32, s, d, DT, q),
+                 ref_compute_metrics(m32.astype(np.float64), s, d, DT, q))
 
 
 # ---- compute_metrics on synthetic recordings: the edge cases ---------------------------
@@ -263,10 +281,10 @@ def _synthetic(n, seed=0):
     return m, s, d, q
 
 
-def _both(m, s, d, q, monkeypatch=None, block=None):
+def _both(m, s, d, q, rows=None):
+    if rows is not None:
+        m, s, d, q = m[:rows], s[:rows], d[:rows], q[:rows]
     want = ref_compute_metrics(m, s, d, DT, q)
-    if monkeypatch is not None:
-        monkeypatch.setattr(metrics, "BLOCK_ROWS", block)
     got = metrics.compute_metrics(m, s, d, DT, q)
     _assert_same(got, want)
     return got
@@ -280,11 +298,11 @@ def test_synthetic_sizes(n):
 
 
 @pytest.mark.filterwarnings("ignore:All-NaN slice")  # the reference's np.nanmax
-@pytest.mark.parametrize("block", [3, 4096])
-def test_non_finite_values_are_handled_like_before(monkeypatch, block):
+@pytest.mark.parametrize("rows", [None, 6001])
+def test_non_finite_values_are_handled_like_before(rows):
     m, s, d, q = _synthetic(9000, seed=1)
     with np.errstate(all="ignore"):
-        _both(m, s, d, q, monkeypatch, block)  # all finite
+        _both(m, s, d, q, rows)  # all finite
         m[100, R_QR + 1] = np.nan          # e_pm row left out of its statistics
         s[5000, R_TEST] = np.inf           # e_ts row left out
         s[7000:7010, R_QR:R_QR + 3] = np.nan  # e_ps rows, in the second half
@@ -292,19 +310,19 @@ def test_non_finite_values_are_handled_like_before(monkeypatch, block):
         s[300:400, R_ES] = np.nan
         m[50, R_EC] = np.inf
         m[10, R_E] = np.nan                # nanmax of |e|/A
-        got = _both(m, s, d, q, monkeypatch, block)
+        got = _both(m, s, d, q, rows)
         assert got["finite"]
         m[4000, R_QD + 2] = np.nan         # state not finite; qd max NaN
         s[20, R_TAU] = np.inf              # chatter mean inf, p99 inf/nan as numpy's
-        got = _both(m, s, d, q, monkeypatch, block)
+        got = _both(m, s, d, q, rows)
         assert not got["finite"]
         s[8000, R_Q] = np.inf
         m[:, R_VI] = np.nan                # audit NaN
         s[3:5, R_A] = 0.0                  # no envelope: e_over_A NaN
-        _both(m, s, d, q, monkeypatch, block)
+        _both(m, s, d, q, rows)
         m[:, R_QR:R_QR + 3] = np.nan       # no finite row at all: NaN statistics
         m[:, R_E:R_E + 3] = np.nan
-        _both(m, s, d, q, monkeypatch, block)
+        _both(m, s, d, q, rows)
 
 
 def test_no_contact_and_constant_signals():
