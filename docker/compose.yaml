@@ -80,6 +80,32 @@ services:
     stdin_open: true
     command: ["dash", "--site", "/app/docker/site.toml", "--run-id", "${RUN_ID:-compose}"]
 
+  # A dask cluster for `teleop-net sweep` (profile "sweep"; README "Sweeps"), one worker
+  # process per container, one thread each (scale the workers to the cores):
+  #   podman-compose -f docker/compose.yaml --profile sweep up -d --scale dask-worker=2 dask-scheduler dask-worker
+  #   teleop-net sweep SPEC.toml --scheduler tcp://localhost:${DASK_PORT:-8786}   # from the host
+  # The workers read profile CSVs by the spec's paths in their own file system (shipped names
+  # and generator specs need nothing); the results are written where `sweep` runs.
+  dask-scheduler:
+    image: ${TELEOP_IMAGE:-localhost/teleop-net:latest}
+    pull_policy: never
+    profiles: [sweep]
+    networks: [teleop]
+    ports: ["${DASK_PORT:-8786}:8786"]
+    entrypoint: ["python", "-m", "distributed.cli.dask_scheduler"]
+    command: ["--host", "0.0.0.0", "--port", "8786", "--no-dashboard"]
+    restart: "no"
+
+  dask-worker:
+    image: ${TELEOP_IMAGE:-localhost/teleop-net:latest}
+    pull_policy: never
+    profiles: [sweep]
+    networks: [teleop]
+    depends_on: [dask-scheduler]
+    entrypoint: ["python", "-m", "distributed.cli.dask_worker"]
+    command: ["tcp://dask-scheduler:8786", "--nthreads", "1", "--no-dashboard"]
+    restart: "no"
+
 networks:
   teleop:
     driver: bridge

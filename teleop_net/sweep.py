@@ -652,19 +652,44 @@ class ResultStore:
         return sorted(p for p in self.parts.iterdir()
                       if p.suffix in (".parquet", ".csv") and not p.name.startswith("."))
 
-    def rows(self) -> dict:
+    def _read_parts(self, columns=None) -> list[dict]:
+        """Every row of every part file (``columns``: only those)."""
+        files = self.part_files()
+        if not files:
+            return []
+        pq_files = [p for p in files if p.suffix == ".parquet"]
+        rows = []
+        if pq_files:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+            tables = []
+            for p in pq_files:
+                try:
+                    tables.append(pq.read_table(p, columns=columns))
+                except Exception:  # noqa: BLE001 -- damaged (not with atomic writes): rerun
+                    continue
+            if tables:
+                t = pa.concat_tables(tables, promote_options="default").combine_chunks()
+                d = t.to_pydict()   # one conversion, not one per part (50x faster)
+                rows = [dict(zip(d, v)) for v in zip(*d.values())]
+        for p in files:
+            if p.suffix == ".csv":
+                rows += [r if columns is None else {c: r.get(c) for c in columns}
+                         for r in read_table(p)]
+        return rows
+
+    def rows(self, columns=None) -> dict:
         """exp_id -> the row kept for it (a row without error wins; else the newest)."""
         kept = {}
-        for p in self.part_files():
-            try:
-                rows = read_table(p)
-            except InputError:
-                continue  # a damaged part (cannot happen with the atomic writes): rerun
-            for r in rows:
-                old = kept.get(r["exp_id"])
-                if old is None or old.get("error") is not None or r.get("error") is None:
-                    kept[r["exp_id"]] = r
+        for r in self._read_parts(columns):
+            old = kept.get(r["exp_id"])
+            if old is None or old.get("error") is not None or r.get("error") is None:
+                kept[r["exp_id"]] = r
         return kept
+
+    def done(self) -> dict:
+        """exp_id -> its error (None: ran) for the experiments that have a row."""
+        return {k: r.get("error") for k, r in self.rows(["exp_id", "error"]).items()}
 
     def write_part(self, rows: list) -> Path:
         self.parts.mkdir(parents=True, exist_ok=True)
@@ -805,16 +830,17 @@ class SweepSummary:
 
 
 def auto_batch(n_todo: int, slots: int) -> int:
-    """Experiments per task: about 8 tasks per worker thread, at most 16 experiments (the
-    scheduler's ~1-3 ms per task stays under 1 % of a batch of 20 s experiments, and a
-    restart loses at most one batch per worker)."""
-    return max(1, min(16, n_todo // max(1, 8 * slots)))
+    """Experiments per task: about 4 tasks per worker thread, at most 32 experiments. The
+    client's ~4 ms per task (dask's round trip and a Parquet part file, BENCHMARKS.md)
+    then stays near 1 % of a batch of 20 s experiments (~60 ms each), the last tasks
+    still balance over the workers, and a restart loses at most one batch per worker."""
+    return max(1, min(32, n_todo // max(1, 4 * slots)))
 
 
 def todo_points(points: list[Point], store: ResultStore, retry_failed: bool) -> list[Point]:
-    kept = store.rows()
+    done = store.done()
     return [p for p in points
-            if p.exp_id not in kept or (retry_failed and kept[p.exp_id].get("error") is not None)]
+            if p.exp_id not in done or (retry_failed and done[p.exp_id] is not None)]
 
 
 def run_sweep(points: list[Point], out_dir, *, workers: int | None = None,
