@@ -70,6 +70,38 @@ def cache_dir() -> str:
     """Where the compiled kernels are cached."""
     return numba.config.CACHE_DIR
 
+
+def _load_cached_without_refresh() -> None:
+    """Load cached kernels without numba's context refresh.
+
+    Before every cache look-up numba refreshes its target context: on the first one in a
+    process that imports and installs every typing and lowering registry (numba.cpython,
+    numba.np, typed containers, ...), ~0.1-0.25 s of a warm ``teleop-net sim``, though
+    loading machine code from the cache needs none of it (it is for typing and lowering).
+    Here a look-up only starts numba's runtime (NRT: its symbols must be defined before
+    the cached code is linked); a cache miss compiles as before, and numba's compiler
+    refreshes the contexts itself (``CompilerBase.__init__``). Any error in the short path
+    falls back to numba's own. ``TELEOP_NET_NUMBA_REFRESH=1`` turns this off."""
+    from numba.core import caching
+    from numba.core.runtime import nrt
+    orig = caching.Cache.load_overload
+    if getattr(orig, "_teleop_net", False) or os.environ.get("TELEOP_NET_NUMBA_REFRESH"):
+        return
+
+    def load_overload(self, sig, target_context):
+        try:
+            nrt.rtsys.initialize(target_context)
+            with self._guard_against_spurious_io_errors():
+                return self._load_overload(sig, target_context)
+        except Exception:
+            return orig(self, sig, target_context)
+
+    load_overload._teleop_net = True
+    caching.Cache.load_overload = load_overload
+
+
+_load_cached_without_refresh()
+
 JIT_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 KERNEL_OPTIONS = dict(JIT_OPTIONS, _nrt=False)
 MODEL_FASTMATH = frozenset({"contract", "arcp", "nsz"})

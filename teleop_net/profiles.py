@@ -27,6 +27,7 @@ generator code below, and the ``delay_profiles/README.md`` statistics table.
 from __future__ import annotations
 
 import math
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -192,6 +193,29 @@ def make_profile(t, T1, T2, name: str, source: str) -> Profile:
 # --------------------------------------------------------------------------- file I/O
 
 
+_PLAIN_ROWS = re.compile(r"(?:[^,\n]*,[^,\n]*,[^,\n]*\n)*[^,\n]*,[^,\n]*,[^,\n]*")
+
+
+def _read_plain_csv(text: str):
+    """The common case, without a Python loop over the rows: the exact header on line 1,
+    then only rows of three fields, no blank or comment line. ``(arr (3, n), line of the
+    first data row)``, or None for anything else (the line-by-line reader then parses it
+    and names what is wrong). Fields are parsed by ``float``, as that reader does."""
+    lines = text.splitlines()
+    if len(lines) < 2 or [f.strip() for f in lines[0].split(",")] != list(HEADER):
+        return None
+    body = "\n".join(lines[1:])
+    n = len(lines) - 1
+    if _PLAIN_ROWS.fullmatch(body) is None:  # a line without exactly two commas
+        return None
+    fields = body.replace("\n", ",").split(",")
+    try:
+        vals = list(map(float, fields))
+    except ValueError:  # (a comment or blank line fails here too)
+        return None
+    return np.array(vals, dtype=np.float64).reshape(n, 3).T, 2
+
+
 def read_profile_csv(path) -> Profile:
     """Read and validate a profile CSV file (see the module docstring for the format)."""
     path = Path(path)
@@ -206,6 +230,16 @@ def read_profile_csv(path) -> Profile:
         raise InputError(where, "file", f"not UTF-8 text ({e.reason})") from None
     except OSError as e:
         raise InputError(where, "file", e.strerror or str(e)) from None
+
+    fast = _read_plain_csv(text)
+    if fast is not None:
+        arr, first_line = fast
+        lines = range(first_line, first_line + arr.shape[1])
+        _check_arrays(arr[0], arr[1], arr[2], where, lines)
+        t, T1, T2 = (np.ascontiguousarray(arr[k]) for k in range(3))
+        for a in (t, T1, T2):
+            a.setflags(write=False)
+        return Profile(t=t, T1=T1, T2=T2, name=path.stem, source=where)
 
     rows = []  # (line_no, fields)
     for no, raw in enumerate(text.splitlines(), start=1):

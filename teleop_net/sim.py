@@ -15,6 +15,8 @@ hot in the caches and branch predictors at a time (BENCHMARKS.md).
 from __future__ import annotations
 
 import math
+import mmap
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -200,10 +202,39 @@ class SimResult:
     counters: dict
 
 
+_MADV_POPULATE_WRITE = 23  # Linux >= 5.14: fault pages in writable, contents untouched
+_madvise = None
+
+
+def _populate(a: np.ndarray) -> bool:
+    """Map the pages of ``a`` now (``madvise(MADV_POPULATE_WRITE)``); False if the system
+    cannot (not Linux, an older kernel)."""
+    global _madvise
+    if _madvise is None:
+        _madvise = False
+        if sys.platform.startswith("linux"):
+            try:
+                import ctypes
+                libc = ctypes.CDLL(None, use_errno=True)
+                libc.madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+                libc.madvise.restype = ctypes.c_int
+                _madvise = libc.madvise
+            except (OSError, AttributeError):
+                pass
+    if not _madvise or a.nbytes == 0:
+        return False
+    page = mmap.PAGESIZE
+    start = a.ctypes.data & ~(page - 1)
+    return _madvise(start, a.ctypes.data + a.nbytes - start, _MADV_POPULATE_WRITE) == 0
+
+
 def _touched(shape) -> np.ndarray:
-    """A zero float64 array whose pages are already mapped (written once here)."""
+    """A float64 array for the kernel to write every element of, its pages already mapped:
+    by the OS when it can (no write pass; contents unspecified), else by filling it with
+    zeros. Mapped lazily, the pages would fault inside the loop (BENCHMARKS.md)."""
     a = np.empty(shape)
-    a.fill(0.0)
+    if not _populate(a):
+        a.fill(0.0)
     return a
 
 
@@ -231,9 +262,10 @@ def run_experiment(exp: Experiment) -> SimResult:
     rel_buf = np.zeros(MAX_RX_PER_TICK)
     flag_buf = np.zeros(MAX_RX_PER_TICK, dtype=np.int64)
     tx_s = np.zeros(PK_WIDTH)
-    # The outputs are written once per tick; allocated with np.zeros (calloc) their pages
-    # would be mapped lazily, one page fault per 4 KiB on first write inside the loop
-    # (~60 ns per recording row measured, BENCHMARKS.md): touch them here instead.
+    # The outputs are written once per tick, every element (tests/test_sim.py); allocated
+    # with np.zeros (calloc) their pages would be mapped lazily, one page fault per 4 KiB
+    # on first write inside the loop (~60 ns per recording row measured, BENCHMARKS.md):
+    # map them here instead.
     rec_m = _touched((n, REC_WIDTH))
     rec_s = _touched((n, REC_WIDTH))
     delays = _touched((n, 2))

@@ -125,6 +125,30 @@ def test_single_row_is_constant_and_comments_ok(tmp_path):
     assert P.interp_delay(p.t, p.T1, -10.0) == 0.3 and P.interp_delay(p.t, p.T2, 1e6) == 0.4
 
 
+@pytest.mark.parametrize("name", ["slow_varying", "sharp_varying", "constant_asym"])
+def test_plain_file_reader_equals_the_line_by_line_one(tmp_path, name, monkeypatch):
+    """The vectorised path for plain files (header, then rows of three fields) gives the
+    line-by-line reader's arrays; with a comment or blank line the latter reads it."""
+    src = P.load_profile(name).source
+    text = open(src).read()
+    assert P._read_plain_csv(text) is not None
+    fast = P.read_profile_csv(src)
+    monkeypatch.setattr(P, "_read_plain_csv", lambda text: None)
+    slow = P.read_profile_csv(src)
+    for a, b in ((fast.t, slow.t), (fast.T1, slow.T1), (fast.T2, slow.T2)):
+        assert a.dtype == b.dtype and a.flags.c_contiguous and not a.flags.writeable
+        assert np.array_equal(a, b)
+    monkeypatch.undo()
+    for variant in (text.replace("\n", "\n\n", 1), "# c\n" + text, text.replace("\n", "\r\n"),
+                    text.replace(",", " , ")):
+        f = tmp_path / "v.csv"
+        f.write_text(variant)
+        got = P.read_profile_csv(f)
+        assert np.array_equal(got.t, fast.t) and np.array_equal(got.T2, fast.T2)
+    assert P._read_plain_csv("t_s,T1_s,T2_s\n0,1,2\n# 1,2,3\n") is None
+    assert P._read_plain_csv("t_s,T1_s,T2_s\n0,1,2,3\n1,2\n") is None
+
+
 def test_missing_file_and_unknown_name(tmp_path):
     with pytest.raises(InputError, match="no such file"):
         P.load_profile(tmp_path / "nope.csv")

@@ -223,3 +223,31 @@ def test_lockstep_chunk_is_one_where_a_packet_can_be_due_at_once():
     assert sim.lockstep_chunk(1e-3, T, T, nm, plain) == 19
     assert sim.lockstep_chunk(1e-3, np.array([0.0, 0.5]), T, plain, plain) == 1
     assert sim.lockstep_chunk(1e-3, np.array([]), np.array([]), plain, plain) == 1
+
+
+@pytest.mark.parametrize("fill", [0.0, np.nan, -1e300])
+def test_recordings_do_not_depend_on_the_buffers_initial_contents(monkeypatch, fill):
+    """The kernel writes every element of the recordings and the delays each tick, so
+    sim._touched may hand it unzeroed memory (pages mapped by the OS, contents unspecified)."""
+    from teleop_net import sim
+    exp = make_experiment("proposed", "sharp_varying", "contact", 1.5, 3,
+                          netem=None)
+    ref = run_experiment(exp)
+
+    def filled(shape):
+        a = np.empty(shape)
+        a.fill(fill)
+        return a
+
+    monkeypatch.setattr(sim, "_touched", filled)
+    got = run_experiment(exp)
+    for a, b in ((got.rec_m, ref.rec_m), (got.rec_s, ref.rec_s), (got.delays, ref.delays)):
+        assert np.array_equal(a, b, equal_nan=True)
+    assert got.metrics.keys() == ref.metrics.keys()
+
+
+def test_touched_arrays_are_mapped_float64():
+    from teleop_net import sim
+    a = sim._touched((5000, 57))
+    assert a.shape == (5000, 57) and a.dtype == np.float64 and a.flags.c_contiguous
+    assert sim._touched((0, 57)).shape == (0, 57)
