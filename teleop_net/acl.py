@@ -13,7 +13,7 @@ subject    may send (put) / declare
 =========  ==========================================================================
 master     put ``P/m2s/tx``
 slave      put ``P/s2m/tx``
-link       put ``P/m2s/rx``, ``P/s2m/rx``
+link       put ``P/m2s/rx``, ``P/s2m/rx``, ``P/m2s/ahead``, ``P/s2m/ahead``
 dash       put ``P/control`` (the launcher/conductor publishes control as ``dash``)
 every role put ``P/telemetry/<own role>``; liveliness token ``P/alive/<own role>``;
            queryable + reply ``P/status/<own role>``; subscribers, liveliness
@@ -29,7 +29,7 @@ Where it is enforced: by the session that *receives* a message, on its ingress, 
 the identity of the directly connected remote. In the peer topologies (``two_host_tls_*``)
 peers do not forward for each other (Zenoh 1.x), so every message a role receives comes
 straight from its origin and every role's own session is the enforcement point: the
-slave itself drops a ``P/m2s/rx`` put from anything but the link, before the node sees
+slave itself drops a ``P/m2s/ahead`` (or ``rx``) put from anything but the link, before the node sees
 it. Through a router, clients see only the router (trusted: forwards everything); the
 router's own session then enforces the per-role rules on what clients send it, so the
 router must run with the same ``[acl]``.
@@ -83,7 +83,7 @@ def acl_policy(site) -> dict:
         rule("subscribe_query_run", ["declare_subscriber", "declare_liveliness_subscriber",
                                      "query", "liveliness_query"], [k.all]),
     ]})
-    sample_puts = {"master": [k.m2s_tx], "slave": [k.s2m_tx], "link": [k.m2s_rx, k.s2m_rx],
+    sample_puts = {"master": [k.m2s_tx], "slave": [k.s2m_tx], "link": [k.m2s_rx, k.s2m_rx, k.m2s_ahead, k.s2m_ahead],
                    "dash": [k.control]}
     for role in _ROLE_SUBJECTS:
         if role == "router":

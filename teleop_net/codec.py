@@ -21,6 +21,14 @@ Sample packet (master -> slave wave ``u_m``, slave -> master ``v_s``), a msgpack
 falls back to a limited ``msgpack.unpackb`` for anything else, so any valid msgpack
 encoding of the same array decodes alike.
 
+Ahead envelope (link -> receiving node, ``.../m2s/ahead`` and ``.../s2m/ahead``), a msgpack
+array ``[version, KIND_AHEAD, t_due, sample]``: ``t_due`` (float64) the instant [s, run
+time] at which the receiver must first see the sample, as the link's delivery policy
+decided it, and ``sample`` (bin) the sample packet's bytes as the link forwards them
+(corrupted when netem ``corrupt`` hit it). :func:`encode_ahead` writes a fixed 138-byte
+layout; :func:`decode_ahead` checks it (any valid msgpack encoding of the same array is
+accepted).
+
 Telemetry and control messages are msgpack maps ``{"v": version, ...}`` with flat
 ``str -> float | int | bool | str | list[float]`` fields (telemetry also requires
 ``"role"`` (str) and ``"t"`` [s]; control requires ``"cmd"`` (str)).
@@ -40,13 +48,14 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from .kernels.layout import PK_SEQ, PK_WIDTH, ROLE_MASTER, ROLE_SLAVE
+from .kernels.layout import PK_SEQ, PK_TSEND, PK_WIDTH, ROLE_MASTER, ROLE_SLAVE
 
 SCHEMA_VERSION = 1
 
 KIND_SAMPLE = 1
 KIND_TELEMETRY = 2
 KIND_CONTROL = 3
+KIND_AHEAD = 4
 
 MAX_PACKET_BYTES = 512        # sample packets: anything larger is rejected before unpacking
 MAX_TELEMETRY_BYTES = 16384   # telemetry maps
@@ -209,6 +218,63 @@ def peek_seq(data: bytes) -> int:
     if not math.isfinite(seq) or seq != int(seq):
         raise DecodeError("shape", "seq is not an integer")
     return int(seq)
+
+
+_TSEND = struct.Struct("<d")
+
+
+def peek_tsend(data: bytes) -> float:
+    """Send instant (``PK_TSEND`` [s], the sender's run time) of a sample packet without
+    the CRC or full-row checks (the link plans the delay from it). Raises DecodeError."""
+    if (type(data) is bytes and len(data) == SAMPLE_BYTES and data[:3] == _HDR
+            and data[4:6] == _BIN_HDR and data[_P1] == _UINT32):
+        t = _TSEND.unpack_from(data, _P0 + 8 * PK_TSEND)[0]
+    else:
+        payload = _slow_sample(_as_bytes(data, MAX_PACKET_BYTES))[1]
+        t = _TSEND.unpack_from(payload, 8 * PK_TSEND)[0]
+    if not math.isfinite(t):
+        raise DecodeError("nonfinite", "t_send is not finite")
+    return t
+
+
+# fixarray(4) ver kind 0xcb <t_due f64 big-endian> 0xc4 <len> <sample bytes>
+_AHEAD_HDR = bytes([0x94, SCHEMA_VERSION, KIND_AHEAD, 0xCB])
+_DUE = struct.Struct(">d")
+_A_DATA = 4 + 8 + 2              # offset of the sample bytes in the fixed layout
+MAX_AHEAD_BYTES = MAX_PACKET_BYTES + 16
+_UNPACK_AHEAD = dict(raw=False, strict_map_key=True, use_list=True, max_str_len=64,
+                     max_bin_len=MAX_PACKET_BYTES, max_array_len=8, max_map_len=8,
+                     max_ext_len=0)
+
+
+def encode_ahead(sample: bytes, t_due: float) -> bytes:
+    """Wrap a sample packet's bytes with the instant it is due at the receiver."""
+    if len(sample) > 255:
+        raise ValueError("sample packets are at most 255 bytes in an ahead envelope")
+    return b"".join((_AHEAD_HDR, _DUE.pack(float(t_due)), bytes([0xC4, len(sample)]), sample))
+
+
+def decode_ahead(data: bytes) -> tuple[float, bytes]:
+    """``(t_due, sample bytes)`` of an ahead envelope; raises only :class:`DecodeError`.
+    The sample itself is checked by :func:`decode_sample`."""
+    if (type(data) is bytes and len(data) > _A_DATA and data[:4] == _AHEAD_HDR
+            and data[12] == 0xC4 and data[13] == len(data) - _A_DATA):
+        t_due = _DUE.unpack_from(data, 4)[0]
+        sample = data[_A_DATA:]
+    else:
+        obj = _unpack(_as_bytes(data, MAX_AHEAD_BYTES), _UNPACK_AHEAD)
+        if not isinstance(obj, list) or len(obj) != 4:
+            raise DecodeError("structure", "not a 4-element array")
+        ver, kind, t_due, sample = obj
+        if not _is_int(ver) or ver != SCHEMA_VERSION:
+            raise DecodeError("version", repr(ver)[:32])
+        if not _is_int(kind) or kind != KIND_AHEAD:
+            raise DecodeError("kind", repr(kind)[:32])
+        if type(t_due) is not float or not isinstance(sample, bytes):
+            raise DecodeError("structure", "t_due is not a float or sample not bin")
+    if not math.isfinite(t_due):
+        raise DecodeError("nonfinite", "t_due is not finite")
+    return t_due, sample
 
 
 def corrupt_bytes(data: bytes, rng_u64: int) -> bytes:

@@ -1,11 +1,26 @@
 """The link: a netem-like injector process between master and slave.
 
-It subscribes to ``.../m2s/tx`` and ``.../s2m/tx``, and republishes each packet on
-``.../m2s/rx`` / ``.../s2m/rx`` when the delivery policy says so. The delay is applied when
-a packet *reaches the link*, on the link's own clock: T1(t)/T2(t) of the profile at the
-arrival instant plus netem's jitter, loss, duplication, reordering, corruption, rate and
-limit. Hosts need no clock synchronisation. The policy is the simulator's own
-(:mod:`teleop_net.kernels.delayline`), with the raw bytes kept in a table beside it.
+It subscribes to ``.../m2s/tx`` and ``.../s2m/tx`` and decides each packet's fate when it
+arrives, with the simulator's own delivery policy (:mod:`teleop_net.kernels.delayline`):
+the delay T1/T2 of the profile at the packet's *send instant* (``PK_TSEND``, the sender's
+run time, as in the lockstep simulator) plus netem's jitter, loss, duplication,
+reordering, corruption, rate and limit. Each surviving copy is then
+
+* forwarded at once on ``.../m2s/ahead`` / ``.../s2m/ahead`` with its due instant
+  (:func:`teleop_net.codec.encode_ahead`); the receiving node holds it until its own loop
+  reaches that instant (:mod:`teleop_net.node`), so the delay the controllers see is the
+  planned one to the tick, whatever the link's or the transport's scheduling, as long as
+  the copy reaches the receiver before it is due (else the receiver counts it late);
+* published again on ``.../m2s/rx`` / ``.../s2m/rx`` when due (the link's own release
+  loop), for anyone watching the delayed traffic (dashboards, zenoh clients, recorders).
+
+Due instants are in the run's time base (seconds since the common start instant), which
+every role derives from the launcher's start message and its own clock. On one host that
+is one clock. Across hosts, the seen delay is exact up to the offset between the sender's
+and the receiver's clocks (the same agreement the common start already relies on; chrony
+on a LAN gives well under 1 ms); the link's own clock does not enter. A send stamp more
+than :data:`MAX_STAMP_SKEW_S` from the link's clock (a bogus or far-off sender) is planned
+from the arrival instant instead, and counted (``stamp_fallback``).
 
 The per-packet log is written in chunks as the run goes (``chunks/link-g<gen>-<dir>-<i>.npy``,
 twice a second, the rows before the oldest packet still in flight, i.e. final), so a killed
@@ -40,6 +55,7 @@ LINK_LOG_DTYPE = np.dtype([
 DIRS = ("m2s", "s2m")
 TELEMETRY_PERIOD_S = 0.05
 POLL_S = 200e-6           # longest wait between polls of the arrival queues [s]
+MAX_STAMP_SKEW_S = 10.0   # a send stamp further than this from the link's clock is not used [s]
 
 
 @dataclass
@@ -77,6 +93,10 @@ class Direction:
         self.n_log = 0
         self.pending_log: dict[int, int] = {}
         self.bad = 0
+        self.stamp_fallback = 0
+        self.forwarded = 0
+        self.forwarded_late = 0   # copies forwarded after their due instant
+        self.lead_ms: collections.deque = collections.deque(maxlen=500)  # due - forward
         self.err_us: collections.deque = collections.deque(maxlen=500)   # last 0.5 s
         self.flushed = 0          # log rows [0, flushed) handed to the chunk writer
         self.n_chunks = 0
@@ -104,27 +124,53 @@ class Direction:
             self.arrivals.extend((t_ns, m) for m in msgs)
         return len(msgs)
 
-    def admit(self, t0_ns: int) -> None:
-        """Plan every queued arrival (link loop thread)."""
+    def admit(self, t0_ns: int, ahead_pub=None) -> None:
+        """Plan every queued arrival and forward its copies ahead of due (link loop thread)."""
+        dl = self.dl
         while self.arrivals:
             t_ns, data = self.arrivals.popleft()
-            t = (t_ns - t0_ns) * 1e-9
+            t_arr = (t_ns - t0_ns) * 1e-9
             try:
                 seq = codec.peek_seq(data)
+                t = codec.peek_tsend(data)
             except codec.DecodeError:
                 self.bad += 1          # not ours to judge further: forwarded nowhere
                 continue
+            if abs(t - t_arr) > MAX_STAMP_SKEW_S:
+                t = t_arr
+                self.stamp_fallback += 1
             base = dlk.base_delay_at(self.nm, self.t_prof, self.T_prof, t)
             k = self.next_id
             self.next_id += 1
             self.row[0] = k
-            n = dlk.delay_line_push(self.dl, t, seq, self.row, base, float(len(data)),
+            dups = dl.counters[dlk.DL_DUPLICATED]
+            n = dlk.delay_line_push(dl, t, seq, self.row, base, float(len(data)),
                                     self.nm, self.rng, self.plan)
+            corrupted = None
             if n:
-                self.table[k] = [data, n]
+                # the copies just planned: rows of the line's plan scratch (2 if duplicated)
+                for i in range(2 if dl.counters[dlk.DL_DUPLICATED] != dups else 1):
+                    f = int(dl.plan[i, dlk.PL_FLAGS])
+                    if f & (dlk.FLAG_LOST | dlk.FLAG_OVERFLOW):
+                        continue
+                    out = data
+                    if f & dlk.FLAG_CORRUPT:
+                        if corrupted is None:
+                            corrupted = codec.corrupt_bytes(
+                                data, int(dlk.rng_below(self.rng, 1 << 30)))
+                        out = corrupted
+                    if ahead_pub is not None:
+                        due = float(dl.plan[i, dlk.PL_RELEASE])
+                        ahead_pub.put(codec.encode_ahead(out, due))
+                        lead = due - (time.perf_counter_ns() - t0_ns) * 1e-9
+                        self.forwarded += 1
+                        if lead < 0.0:
+                            self.forwarded_late += 1
+                        self.lead_ms.append(lead * 1e3)
+                self.table[k] = [data, n, corrupted]
             if self.n_log < len(self.log):
                 e = self.log[self.n_log]
-                e["dir"], e["seq"], e["t_arrival"] = self.idx, seq, t
+                e["dir"], e["seq"], e["t_arrival"] = self.idx, seq, t_arr
                 e["t_due"], e["t_sent"], e["flags"] = np.nan, np.nan, 0
                 if n:                  # (a lost packet is never released: nothing pending)
                     self.pending_log[k] = self.n_log
@@ -139,8 +185,9 @@ class Direction:
             k = int(self.out_pay[i, 0])
             entry = self.table[k]
             data = entry[0]
-            if self.out_flags[i] & dlk.FLAG_CORRUPT:
-                data = codec.corrupt_bytes(data, int(dlk.rng_below(self.rng, 1 << 30)))
+            if self.out_flags[i] & dlk.FLAG_CORRUPT:   # the bytes the receiver got
+                data = entry[2] if entry[2] is not None else codec.corrupt_bytes(
+                    data, int(dlk.rng_below(self.rng, 1 << 30)))
             pub.put(data)
             sent = (time.perf_counter_ns() - t0_ns) * 1e-9
             self.err_us.append((sent - self.out_rel[i]) * 1e6)
@@ -160,6 +207,9 @@ class Direction:
     def counters(self) -> dict:
         c = dlk.counters_dict(self.dl)
         c["undecodable"] = self.bad
+        c["stamp_fallback"] = self.stamp_fallback
+        c["forwarded"] = self.forwarded
+        c["forwarded_late"] = self.forwarded_late
         return c
 
 
@@ -171,7 +221,7 @@ def warm_policy(profile: Profile, netem, seed: int) -> None:
     for idx, T in enumerate((T1, T2)):
         w = Direction("warm", idx, t_prof, T, nm.copy(), seed, 64, 8)
         w.arrivals.append((0, codec.encode_sample(np.zeros(codec_width()), 0)))
-        w.admit(0)
+        w.admit(0, _NullPub())
         w.release(-(10 ** 12), _NullPub())
         w.next_release()
 
@@ -198,6 +248,8 @@ def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dic
     keys = transport.Keys.of(site)
     with transport.open_session(site, "link") as sess:
         pubs = [sess.publisher(keys.m2s_rx, realtime=True), sess.publisher(keys.s2m_rx, realtime=True)]
+        aheads = [sess.publisher(keys.m2s_ahead, realtime=True),
+                  sess.publisher(keys.s2m_ahead, realtime=True)]
         subs = [sess.ring_subscriber(keys.m2s_tx, capacity=16384),
                 sess.ring_subscriber(keys.s2m_tx, capacity=16384)]
         sess.callback_subscriber(keys.control, control)
@@ -235,9 +287,9 @@ def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dic
             now = (time.perf_counter_ns() - t0_ns) * 1e-9
             if now > end:
                 break
-            for d, sub, pub in zip(dirs, subs, pubs):
+            for d, sub, pub, ahead in zip(dirs, subs, pubs, aheads):
                 d.poll(sub)
-                d.admit(t0_ns)
+                d.admit(t0_ns, ahead)
                 d.release(t0_ns, pub)
             if now >= next_flush:
                 next_flush = now + 0.5
@@ -319,4 +371,5 @@ def _telemetry(now: float, dirs) -> dict:
             out[f"{d.name}_{k}"] = int(v)
         errs = sorted(d.err_us) or [0.0]      # cheap: this runs between two releases
         out[f"{d.name}_err_p99_us"] = float(errs[min(len(errs) - 1, int(0.99 * len(errs)))])
+        out[f"{d.name}_lead_min_ms"] = float(min(d.lead_ms)) if d.lead_ms else 0.0
     return out

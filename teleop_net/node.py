@@ -1,8 +1,14 @@
 """Real-time node: one side (master or slave) per process, one kernel call per 1 kHz tick.
 
-The loop, per tick: drain the samples the link released to this side (decode, count and
-drop bad packets), call :func:`teleop_net.kernels.side.side_tick` once, publish the sample
-it produced, record its row. Around it, off the fast path: telemetry at 50 Hz, liveliness
+The loop, per tick: drain the samples the link forwarded to this side ahead of their due
+instants (decode, count and drop bad packets) into the hold (:class:`Hold`, the shared
+delay line), take those due by this tick, call :func:`teleop_net.kernels.side.side_tick`
+once, publish the sample it produced, record its row. The controller therefore sees each
+sample at the first tick at or after the instant the link's delivery policy planned
+(profile at the send instant plus netem), whatever the link's or the transport's
+scheduling, as long as the sample arrived before it was due; one that arrives later is
+consumed at once and counted late (``rx_late``), with the delay error as this loop saw it
+(``rx_delay_error_*``: consuming tick minus due instant, in [0, 1 tick) when on time). Around it, off the fast path: telemetry at 50 Hz, liveliness
 of the peer and of the link (tokens), a watchdog on the incoming stream, the safe state
 (no coupling torque, damping only) while either is gone, chunked recording.
 
@@ -29,12 +35,79 @@ from .kernels.layout import (
 )
 from .kernels.side import side_tick
 from .rtloop import ControlListener, DeadlineLoop, log, try_sched_fifo
-from .sim import Experiment, make_sides
+from .kernels import delayline as dlk
+from .kernels.layout import PK_SEQ
+from .sim import MAX_RX_PER_TICK as SIM_MAX_RX_PER_TICK
+from .sim import RELEASE_EPS, Experiment, make_sides
 
 ROLES = {"master": ROLE_MASTER, "slave": ROLE_SLAVE}
 TELEMETRY_EVERY = 20      # ticks: 50 Hz
-MAX_RX_PER_TICK = 256
+# samples one tick may take: the simulator's bound, since a step down in the delay under
+# the fifo rule makes many samples due at the same instant (they must reach the same tick)
+MAX_RX_PER_TICK = SIM_MAX_RX_PER_TICK
 START_TIMEOUT_S = 180.0  # > the launcher's ALIVE_TIMEOUT_S: the others may still be starting
+HOLD_S = 12.0             # longest delay (profile + netem) the hold has room for at 1 kHz [s]
+
+
+class Hold:
+    """Samples the link forwarded ahead of due, held until this loop's tick reaches them.
+
+    A :mod:`~teleop_net.kernels.delayline` line with no impairment and no ordering rule
+    (``order reorder``, zero delay): a sample pushed with its due instant is released at
+    exactly that instant, in (due, seq) order, as the simulator's line releases it. Stats:
+    samples consumed, late ones (consumed at a later tick than the first at or after their
+    due instant, i.e. they arrived after it), and the delay error each consumed sample saw.
+    """
+
+    def __init__(self, n_ticks: int, dt: float, hold_s: float = HOLD_S,
+                 max_rx: int = MAX_RX_PER_TICK):
+        self.dt = dt
+        self.dl = dlk.make_delay_line(dlk.queue_capacity(1.0 / dt, hold_s, 1.0), PK_WIDTH)
+        self.nm = dlk.make_netem_params(order="reorder")
+        self.rng = dlk.make_rng(0)
+        self.plan = dlk.make_plan_state()
+        self.row = np.zeros(PK_WIDTH)          # decode a sample here, then push()
+        self.seq = np.zeros(max_rx, dtype=np.int64)
+        self.due = np.zeros(max_rx)
+        self.flags = np.zeros(max_rx, dtype=np.int64)
+        self.err = np.zeros(2 * max(n_ticks, 1) + 64)   # consuming tick - due [s]
+        self.n_err = 0
+        self.consumed = 0
+        self.late = 0
+        self.late_max_s = 0.0
+
+    def push(self, t_due: float) -> None:
+        """Hold the sample decoded into :attr:`row` until ``t_due`` [s, run time]."""
+        dlk.delay_line_push(self.dl, t_due, int(self.row[PK_SEQ]), self.row, 0.0, 0.0,
+                            self.nm, self.rng, self.plan)
+
+    def pop(self, t: float, rx: np.ndarray) -> int:
+        """Samples due by the tick at ``t`` into ``rx`` rows; returns how many."""
+        n = dlk.delay_line_pop(self.dl, t + RELEASE_EPS, self.seq, rx, self.due,
+                               rx.shape[0], self.flags)
+        for i in range(n):
+            e = t - self.due[i]
+            if self.n_err < len(self.err):
+                self.err[self.n_err] = e
+                self.n_err += 1
+            if e > self.dt - RELEASE_EPS:       # the tick before was already due: late
+                self.late += 1
+                if e > self.late_max_s:
+                    self.late_max_s = e
+        self.consumed += n
+        return n
+
+    def stats(self) -> dict:
+        err = self.err[:self.n_err] * 1e3
+        c = dlk.counters_dict(self.dl)
+        return {
+            "rx_consumed": int(self.consumed), "rx_late": int(self.late),
+            "rx_late_max_ms": float(self.late_max_s * 1e3),
+            "rx_delay_error_p50_ms": float(np.percentile(err, 50)) if len(err) else None,
+            "rx_delay_error_p99_ms": float(np.percentile(err, 99)) if len(err) else None,
+            "rx_delay_error_max_ms": float(err.max()) if len(err) else None,
+            "rx_held_at_end": c["in_queue"], "rx_hold_overflow": c["overflow"],
+        }
 
 
 @dataclass
@@ -73,8 +146,12 @@ def warm_up(role_idx: int, exp: Experiment) -> float:
     rec = np.zeros(REC_WIDTH)
     for k in range(50):
         side_tick(k * exp.dt, s.state, s.params, rx, 0, tx, rec)
-    blob = codec.encode_sample(tx, role_idx)
-    codec.decode_sample(blob, rx[0])
+    blob = codec.encode_ahead(codec.encode_sample(tx, role_idx), 0.01)
+    hold = Hold(1, exp.dt, 0.1)
+    t_due, data = codec.decode_ahead(blob)
+    codec.decode_sample(data, hold.row)
+    hold.push(t_due)
+    hold.pop(0.01, rx)
     return time.perf_counter() - t0
 
 
@@ -112,7 +189,8 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
     start_evt, stop_evt, start_msg = control.start, control.stop, control.start_msg
 
     keys = transport.Keys.of(site)
-    rx_key = keys.s2m_rx if role == "master" else keys.m2s_rx
+    rx_key = keys.s2m_ahead if role == "master" else keys.m2s_ahead
+    hold = Hold(n_ticks, exp.dt)
     tx_key = keys.m2s_tx if role == "master" else keys.s2m_tx
     with transport.open_session(site, role) as sess:
         sub = sess.ring_subscriber(rx_key, capacity=8192)
@@ -153,17 +231,18 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
                     break
                 t = k * exp.dt
                 # ---- receive ------------------------------------------------------------
-                n = 0
                 for blob in sub.drain(MAX_RX_PER_TICK):
                     try:
-                        src = codec.decode_sample(blob, rx[n])
+                        t_due, data = codec.decode_ahead(blob)
+                        src = codec.decode_sample(data, hold.row)
                     except codec.DecodeError as err:
                         rejects[err.reason] = rejects.get(err.reason, 0) + 1
                         continue
                     if src == role_idx:
                         rejects["role"] = rejects.get("role", 0) + 1
                         continue
-                    n += 1
+                    hold.push(t_due)
+                n = hold.pop(t, rx)
                 if n:
                     last_rx_t = t
                 # ---- liveness -> safe state ---------------------------------------------
@@ -215,7 +294,7 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
             "gain_capped": int(st.cs[CS_N_CAP]),
             "chan_pc_active_ticks": int(st.cs[CS_N_CHAN_ACT]),
             "side_pc_active_ticks": int(st.cs[CS_N_SIDE_ACT]),
-            "stopped_early": stop_evt.is_set(),
+            "stopped_early": stop_evt.is_set(), **hold.stats(),
         }
         (opts.out_dir / f"{role}.summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         np.save(opts.out_dir / f"{role}.lateness_ns.npy", loop.lateness_ns[:stats.get("ticks", 0)])

@@ -5,9 +5,12 @@ Sessions come from a site config (:mod:`teleop_net.config`); everything here mov
 ``P = <key_prefix>/<run_id>`` (default ``teleop/default``)::
 
     P/m2s/tx             master -> link   (samples the master sends)
-    P/m2s/rx             link -> slave    (the same samples after the link's delay/impairment)
+    P/m2s/rx             link -> observers (the same samples, published when due: delayed)
+    P/m2s/ahead          link -> slave    (each sample at once, with the instant it is due:
+                                           the slave holds it until then; codec.encode_ahead)
     P/s2m/tx             slave -> link
-    P/s2m/rx             link -> master
+    P/s2m/rx             link -> observers
+    P/s2m/ahead          link -> master
     P/telemetry/<role>   30-60 Hz telemetry maps (codec.encode_telemetry)
     P/alive/<role>       liveliness token: present while the role's session lives
     P/status/<role>      queryable: the role's status (codec telemetry map)
@@ -71,6 +74,14 @@ class Keys:
     @property
     def s2m_rx(self) -> str:
         return f"{self.base}/s2m/rx"
+
+    @property
+    def m2s_ahead(self) -> str:
+        return f"{self.base}/m2s/ahead"
+
+    @property
+    def s2m_ahead(self) -> str:
+        return f"{self.base}/s2m/ahead"
 
     def telemetry(self, role: str) -> str:
         return f"{self.base}/telemetry/{role}"

@@ -132,7 +132,8 @@ async def test_garbage_on_the_run_keys_is_counted_not_fatal(tmp_path):
     keys = transport.Keys.of(site)
     junk = [b"", b"\x00", b"\xff" * 600, b"\x95\x02\x01\x00\xc4\x00\x00", os.urandom(123)]
     with transport.open_session(site, "dash") as sess:
-        pubs = [sess.publisher(k) for k in (keys.m2s_rx, keys.s2m_rx, keys.m2s_tx, keys.s2m_tx)]
+        pubs = [sess.publisher(k) for k in (keys.m2s_rx, keys.s2m_rx, keys.m2s_tx, keys.s2m_tx,
+                                            keys.m2s_ahead, keys.s2m_ahead)]
         await asyncio.sleep(0.3)
         for _ in range(20):
             for p in pubs:

@@ -214,7 +214,8 @@ def test_acl_policy_structure():
                         out |= set(r["key_exprs"])
         return out
     P = "teleop/r1"
-    assert ingress_puts("link") == {f"{P}/m2s/rx", f"{P}/s2m/rx", f"{P}/telemetry/link"}
+    assert ingress_puts("link") == {f"{P}/m2s/rx", f"{P}/s2m/rx", f"{P}/m2s/ahead",
+                                    f"{P}/s2m/ahead", f"{P}/telemetry/link"}
     assert ingress_puts("master") == {f"{P}/m2s/tx", f"{P}/telemetry/master"}
     assert ingress_puts("slave") == {f"{P}/s2m/tx", f"{P}/telemetry/slave"}
     assert ingress_puts("dash") == {f"{P}/control", f"{P}/telemetry/dash"}
@@ -326,15 +327,18 @@ try:
         if spoof == "1":
             s.liveliness_token(keys.alive("slave"))
         pubs = [(s.publisher(keys.m2s_rx), ROLE_MASTER), (s.publisher(keys.s2m_rx), ROLE_SLAVE),
-                (s.publisher(keys.m2s_tx), ROLE_MASTER), (s.publisher(keys.s2m_tx), ROLE_SLAVE)]
+                (s.publisher(keys.m2s_tx), ROLE_MASTER), (s.publisher(keys.s2m_tx), ROLE_SLAVE),
+                (s.publisher(keys.m2s_ahead), ROLE_MASTER + 10),
+                (s.publisher(keys.s2m_ahead), ROLE_SLAVE + 10)]
         row = np.zeros(PK_WIDTH)
         end = time.monotonic() + float(secs)
         i = 0
         while time.monotonic() < end:
             row[PK_SEQ] = seq0 + i
             row[1] = 0.0
-            for p, r in pubs:
-                p.put(codec.encode_sample(row, r))
+            for p, r in pubs:   # (r >= 10: wrapped as the link does for the receivers)
+                blob = codec.encode_sample(row, r % 10)
+                p.put(codec.encode_ahead(blob, 0.0) if r >= 10 else blob)
             res["sent"] += 1
             i += 1
             time.sleep(0.005)
