@@ -33,36 +33,66 @@ def _summary(out: str) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def _agrees_with_lockstep(s: dict, profile: str, duration: float) -> None:
+    """The run's master and slave trajectories against the lockstep run of the same
+    experiment. The link plans each sample with the simulator's policy from its send
+    stamp and the receiver holds it until due, so every sample reaches the same tick as
+    in the simulator: bit for bit the same run, unless a sample arrived after it was due
+    (counted per role as ``rx_late``; then within a few mrad)."""
+    run = read_run(s["run_dir"])
+    sim = run_experiment(make_experiment("proposed", profile, "free", duration, 0))
+    n = min(len(run["slave"]), len(sim.rec_s))
+    assert n == int(round(duration * 1000))
+    rt_m, rt_s = as_plain(run["master"])[:n], as_plain(run["slave"])[:n]
+    dq_m = np.abs(rt_m[:, R_Q:R_Q + 3] - sim.rec_m[:n, R_Q:R_Q + 3]).max()
+    dq_s = np.abs(rt_s[:, R_Q:R_Q + 3] - sim.rec_s[:n, R_Q:R_Q + 3]).max()
+    late = {r: s["roles"][r]["rx_late"] for r in ("master", "slave")}
+    for r in ("master", "slave"):
+        rs = s["roles"][r]
+        assert rs["rx_consumed"] > 0.5 * n and rs["rx_hold_overflow"] == 0, rs
+        if rs["rx_late"] == 0:   # every sample seen at the first tick at or after its due
+            assert 0.0 <= rs["rx_delay_error_max_ms"] < 1.0, rs
+    assert sum(late.values()) <= 20, late          # a VM hiccup at most, not the rule
+    if sum(late.values()) == 0:
+        assert dq_m == 0.0 and dq_s == 0.0, (dq_m, dq_s)
+    else:
+        assert dq_m < 3e-3 and dq_s < 3e-3, (dq_m, dq_s, late)
+
+
 async def test_constant_delay_run_agrees_with_lockstep(tmp_path):
-    """Same profile, constant delays, no jitter: the distributed run follows the lockstep
-    simulator. Tolerance: the transport adds 0.1-1 ms to each delay, i.e. at most one or
-    two ticks, so positions agree to a few mrad while the operator moves at < 1 rad/s."""
+    """Same profile, constant delays, no jitter: the distributed run is the lockstep run."""
     rc, out, err = await run_cli(["run", "--no-dash", "--no-fifo", "--duration", "4", "--profile",
                                "constant_200ms", "--json", "--runs-dir", str(tmp_path)], tmp_path)
     assert rc == 0, err[-2000:]
     s = _summary(out)
     assert s["ok"]
-    run = read_run(s["run_dir"])
-    sim = run_experiment(make_experiment("proposed", "constant_200ms", "free", 4.0, 0))
-    n = min(len(run["slave"]), len(sim.rec_s))
-    rt_m, rt_s = as_plain(run["master"])[:n], as_plain(run["slave"])[:n]
-    assert n == 4000
-    # the master is driven by the same operator model: identical up to the feedback torque
-    dq_m = np.abs(rt_m[:, R_Q:R_Q + 3] - sim.rec_m[:n, R_Q:R_Q + 3]).max()
-    dq_s = np.abs(rt_s[:, R_Q:R_Q + 3] - sim.rec_s[:n, R_Q:R_Q + 3]).max()
-    scale = np.abs(sim.rec_s[:n, R_Q:R_Q + 3]).max()
-    assert dq_m < 0.02 and dq_s < 0.02, (dq_m, dq_s, scale)
-    # and the slave's tracking error statistics agree
-    e_rt = np.nanmax(s["metrics"]["e_ps_rms_rad"])
-    e_sim = np.nanmax(sim.metrics["e_ps_rms_rad"])
-    assert abs(e_rt - e_sim) <= 0.1 * e_sim + 2e-3
+    _agrees_with_lockstep(s, "constant_200ms", 4.0)
+
+
+async def test_link_stopped_50ms_changes_no_delay(tmp_path):
+    """The link is SIGSTOPped for 50 ms while samples are in flight (the launcher's fault
+    injector): the receiving loops still see every sample exactly when it is due, and the
+    run is still the lockstep run. The link's own observer copies (``*/rx``) are late by
+    up to the stop, which is what its delay error says."""
+    rc, out, err = await run_cli(["run", "--no-dash", "--no-fifo", "--duration", "4", "--profile",
+                                  "constant_200ms", "--fault", "stop:link@2:0.05", "--json",
+                                  "--runs-dir", str(tmp_path)], tmp_path)
+    assert rc == 0, err[-2000:]
+    s = _summary(out)
+    assert s["ok"], s
+    faults = [e["fault"] for e in s["events"] if e.get("event") == "fault"]
+    assert faults == ["sigstop", "sigcont"], s["events"]
+    assert s["roles"]["link"]["delay_error_max_ms"] >= 40.0, s["roles"]["link"]
+    _agrees_with_lockstep(s, "constant_200ms", 4.0)
 
 
 async def test_sharp_varying_run_stays_passive(tmp_path):
     rc, out, err = await run_cli(["run", "--no-dash", "--no-fifo", "--duration", "6", "--profile",
                                "sharp_varying", "--json", "--runs-dir", str(tmp_path)], tmp_path)
     assert rc == 0, err[-2000:]
-    m = _summary(out)["metrics"]
+    s = _summary(out)
+    m = s["metrics"]
+    _agrees_with_lockstep(s, "sharp_varying", 6.0)
     sim = run_experiment(make_experiment("proposed", "sharp_varying", "free", 6.0, 0)).metrics
     for k in ("min_P_cm_star", "min_P_cs_star", "min_P_m_star", "min_P_s_star",
               "min_E_cm", "min_E_cs", "min_E_m", "min_E_s"):
