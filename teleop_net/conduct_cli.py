@@ -65,7 +65,11 @@ def cmd_conduct(args) -> int:
         # merged too early (files still being written when the tokens went): merge again
         summary.update(launcher.merge_run(run_dir, exp, site, netem))
     summary["roles_missing"] = missing
-    summary["ok"] = bool(not summary.get("interrupted") and "metrics" in summary and not missing)
+    from .fidelity import verdict
+    summary["completed"] = bool(not summary.get("interrupted") and "metrics" in summary
+                                and not missing)
+    summary["fidelity"] = verdict(summary.get("roles"), site.realtime)
+    summary["ok"] = summary["completed"] and summary["fidelity"]["faithful"]
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     runs.mark_ended(entry, summary["ok"])
     if args.json:
@@ -78,7 +82,8 @@ def cmd_conduct(args) -> int:
               + "".join(f"\n  {k} = {m[k]}" for k in keys if k in m)
               + (f"\n  missing role summaries: {', '.join(missing)}" if missing else ""),
               file=sys.stderr)
-    return 0 if summary["ok"] else 1
+    from .runtime_cli import run_exit_status
+    return run_exit_status(summary)
 
 
 def add_commands(sub) -> None:

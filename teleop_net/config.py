@@ -33,7 +33,9 @@ checked when a role's session is opened (:func:`check_files`, naming the file, f
 path), so a host holds only the keys of the roles it runs.
     [experiment]  controller, profile, scenario (str), duration_s (float > 0), seed (int >= 0)
     [link]        netem (str, netem-style spec; absent = none), order (str)
-    [realtime]    sched_fifo (bool), spin_us (int, 0..999), priority (int, 1..99)
+    [realtime]    sched_fifo (bool), spin_us (int, 0..999), priority (int, 1..99);
+                  fidelity tolerances (teleop_net.fidelity): max_miss_frac (0.05),
+                  max_lateness_p99_ms (20), max_delay_error_p99_ms (1), max_late_frac (0.001)
 """
 
 from __future__ import annotations
@@ -168,6 +170,11 @@ class RealtimeConf:
     sched_fifo: bool = True    # try SCHED_FIFO (falls back with a warning when not permitted)
     spin_us: int = 200         # busy-wait this long before each deadline [us]
     priority: int = 80         # SCHED_FIFO priority, 1..99
+    # fidelity tolerances (teleop_net.fidelity): a run beyond any of them is not faithful
+    max_miss_frac: float = 0.05          # ticks started more than one period late, per side
+    max_lateness_p99_ms: float = 20.0    # 99th percentile of a side's tick lateness [ms]
+    max_delay_error_p99_ms: float = 1.0  # receiving loop: consuming tick - due, p99 [ms]
+    max_late_frac: float = 0.001         # samples that reached a side after they were due
 
 
 @dataclass(frozen=True)
@@ -291,6 +298,13 @@ class _V:
 def _tname(v: Any) -> str:
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
             list: "an array", dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def _fraction(v: "_V", what: str, val: Any) -> float:
+    x = v.float_(what, val)
+    if not 0.0 <= x <= 1.0:
+        v.fail(what, f"{x!r} is not a fraction in [0, 1]")
+    return x
 
 
 def _fields(v: _V, what: str, tbl: Any, spec: dict) -> dict:
@@ -420,7 +434,11 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
         "realtime": lambda w, x: RealtimeConf(**_fields(v, w, x, {
             "sched_fifo": v.bool_,
             "spin_us": lambda w2, y: v.int_(w2, y, 0, 999),
-            "priority": lambda w2, y: v.int_(w2, y, 1, 99)})),
+            "priority": lambda w2, y: v.int_(w2, y, 1, 99),
+            "max_miss_frac": lambda w2, y: _fraction(v, w2, y),
+            "max_lateness_p99_ms": lambda w2, y: v.float_(w2, y, positive=True),
+            "max_delay_error_p99_ms": lambda w2, y: v.float_(w2, y, positive=True),
+            "max_late_frac": lambda w2, y: _fraction(v, w2, y)})),
     })
     if "name" not in top:
         v.fail("name", "missing (every site file names itself)")

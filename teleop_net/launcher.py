@@ -148,6 +148,13 @@ def run_local(args) -> dict:
     log("run", runs.attach_hint(entry, Path(args.runs_dir or site.record_dir)))
     faults = parse_faults(getattr(args, "fault", None) or [],
                           getattr(args, "restart_link_at", None), float(args.duration))
+    # a bare 1 kHz loop with the roles' scheduling, just before them: the machine's own
+    # figures beside the run's (teleop_net.fidelity)
+    from .fidelity import calibrate_subprocess
+    rt = site.realtime
+    calibration = calibrate_subprocess(1.0, rt.spin_us * 1e-6,
+                                       rt.sched_fifo and not getattr(args, "no_fifo", False),
+                                       rt.priority)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
 
@@ -168,7 +175,8 @@ def run_local(args) -> dict:
     try:
         summary = conduct(site, exp, run_dir, spawn=spawn, procs=procs,
                           dash=getattr(args, "dash", False), netem=args.netem,
-                          faults=faults, respawn=respawn, attach=attach_info(entry))
+                          faults=faults, respawn=respawn, attach=attach_info(entry),
+                          calibration=calibration)
         ok = bool(summary.get("ok"))
         return summary
     finally:
@@ -246,7 +254,8 @@ def _inject(faults, procs, events: RunEvents, respawn, stop: threading.Event) ->
 
 def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = False,
             netem: str | None = None, alive_timeout_s: float = ALIVE_TIMEOUT_S,
-            faults=(), respawn=None, attach: dict | None = None) -> dict:
+            faults=(), respawn=None, attach: dict | None = None,
+            calibration: dict | None = None) -> dict:
     """Wait for the roles' liveliness, start them together, watch, stop, merge.
 
     With ``procs`` (the launcher's children) the run ends when they have exited; without
@@ -324,8 +333,11 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
     summary["interrupted"] = interrupted
     summary.update(merge_run(run_dir, exp, site, netem))
     summary["timeline"] = timeline(summary)
-    summary["ok"] = (not interrupted and all(c == 0 for c in codes.values())
-                     and "metrics" in summary)
+    from .fidelity import verdict
+    summary["completed"] = (not interrupted and all(c == 0 for c in codes.values())
+                            and "metrics" in summary)
+    summary["fidelity"] = verdict(summary.get("roles"), site.realtime, calibration)
+    summary["ok"] = summary["completed"] and summary["fidelity"]["faithful"]
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return summary
 

@@ -98,7 +98,33 @@ def cmd_run(args) -> int:
         _print_json(summary)
     else:
         _print_summary(summary)
-    return 0 if summary.get("ok") else 1
+    return run_exit_status(summary)
+
+
+def run_exit_status(summary: dict) -> int:
+    """0: completed and faithful; 3: completed but not faithful (the reason on stderr);
+    1: a role failed or the run was interrupted."""
+    if summary.get("ok"):
+        return 0
+    fid = summary.get("fidelity") or {}
+    if summary.get("completed") and not fid.get("faithful", True):
+        print(f"teleop-net run: {fid.get('reason')}", file=sys.stderr)
+        return 3
+    return 1
+
+
+def cmd_calibrate(args) -> int:
+    from .fidelity import calibrate
+    st = calibrate(float(args.seconds), args.spin_us * 1e-6, not args.no_fifo, args.priority)
+    if args.json:
+        from .cli import _print_json
+        _print_json(st)
+    else:
+        print(f"bare 1 kHz loop, {st['ticks']} ticks: misses {st['misses']} "
+              f"({100 * st['miss_frac']:.2f} %), lateness p50 {st['lateness_p50_us']:.0f} us, "
+              f"p99 {st['lateness_p99_us']:.0f} us, max {st['lateness_max_us']:.0f} us, "
+              f"SCHED_FIFO {st['sched_fifo']}")
+    return 0
 
 
 def _print_summary(s: dict) -> None:
@@ -136,7 +162,19 @@ def _print_summary(s: dict) -> None:
         extra = {k: v for k, v in item.items() if k not in ("t_s", "who", "what")}
         rows.append((f"{item['t_s']:8.3f} s  {item['who']}",
                      item["what"] + (f" {json.dumps(extra)}" if extra else "")))
+    for role in ("master", "slave"):
+        rs = (s.get("roles") or {}).get(role) or {}
+        if rs.get("rx_delay_error_p99_ms") is not None:
+            rows.append((f"{role} sees delays off by p99 / max [ms], late",
+                         f"{rs['rx_delay_error_p99_ms']:.3f} / {rs['rx_delay_error_max_ms']:.3f}, "
+                         f"{rs.get('rx_late', 0)}"))
+    cal = (s.get("fidelity") or {}).get("calibration")
+    if cal:
+        rows.append(("bare loop (1 s before) lateness p50 / p99 [us], misses",
+                     f"{cal['lateness_p50_us']:.0f} / {cal['lateness_p99_us']:.0f}, {cal['misses']}"))
     rows.append(("exit codes", json.dumps(s.get("exit_codes"))))
+    fid = s.get("fidelity") or {}
+    rows.append(("faithful", "yes" if fid.get("faithful") else fid.get("reason", "?")))
     rows.append(("ok", str(s.get("ok"))))
     for k, v in rows:
         t.add_row(k, v)
@@ -195,6 +233,14 @@ def add_commands(sub, add_experiment_flags) -> None:
     p.add_argument("--restart-link-at", type=float, default=None, metavar="S",
                    help="kill the link S s into the run and start a new one that joins it")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("calibrate", help="a bare 1 kHz loop: what this machine holds now")
+    p.add_argument("--seconds", type=float, default=1.0)
+    p.add_argument("--spin-us", type=int, default=200)
+    p.add_argument("--priority", type=int, default=80)
+    p.add_argument("--no-fifo", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("dash", help="live dashboard of a running job (until Ctrl-C)")
     p.add_argument("--site", default=None,
