@@ -168,7 +168,7 @@ class LinkConf:
 @dataclass(frozen=True)
 class RealtimeConf:
     sched_fifo: bool = True    # try SCHED_FIFO (falls back with a warning when not permitted)
-    spin_us: int = 200         # busy-wait this long before each deadline [us]
+    spin_us: int = 0           # busy-wait this long before each deadline [us] (0: sleep only)
     priority: int = 80         # SCHED_FIFO priority, 1..99
     # fidelity tolerances (teleop_net.fidelity): a run beyond any of them is not faithful
     max_miss_frac: float = 0.05          # ticks started more than one period late, per side

@@ -64,7 +64,7 @@ class LinkOptions:
     duration_s: float
     sched_fifo: bool = True
     priority: int = 80
-    spin_s: float = 100e-6
+    spin_s: float = 0.0   # the release loop feeds observers only (the receivers hold): no spin
     start_timeout_s: float = 180.0  # > the launcher's ALIVE_TIMEOUT_S (as node.START_TIMEOUT_S)
     telemetry: bool = True
     join: bool = False                 # enter a run already going (restart of the link)

@@ -117,7 +117,7 @@ class NodeOptions:
     out_dir: Path
     sched_fifo: bool = True
     priority: int = 80
-    spin_s: float = 200e-6
+    spin_s: float = 0.0
     watchdog_s: float = 0.1     # no sample from the link for this long -> safe state (0: off)
     start_timeout_s: float = START_TIMEOUT_S
     telemetry: bool = True

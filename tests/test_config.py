@@ -37,7 +37,7 @@ def test_default_site_is_local_toml():
     d = default_site()
     assert d == load_site(ROOT / "sites" / "local.toml")
     assert d.name == "local" and d.run_id == "default" and d.key_prefix == "teleop"
-    assert d.realtime.sched_fifo is True and d.realtime.spin_us == 200
+    assert d.realtime.sched_fifo is True and d.realtime.spin_us == 0
     assert d.realtime.priority == 80 and d.record_dir == "runs"
 
 

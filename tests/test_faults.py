@@ -140,7 +140,15 @@ async def test_sigstop_half_a_second(tmp_path, role):
         await asyncio.sleep(0.5)
         os.kill(pid, signal.SIGCONT)
     s = _summary(*(res := await task))
-    assert res[0] == 0 and s["ok"], (s["exit_codes"], res[2][-2000:])
+    # the run completes, but a 0.5 s stop is not a faithful real-time run: it says so
+    # (exit 3, ok false, one line naming who), whichever role was stopped
+    assert res[0] == 3 and s["completed"] and not s["ok"], (s["exit_codes"], res[2][-2000:])
+    reason = s["fidelity"]["reason"]
+    assert reason.startswith("not faithful: ") and "\n" not in reason
+    if role == "link":     # the link forwarded late: both sides got samples after due
+        assert "master got" in reason and "slave got" in reason, reason
+    else:
+        assert f"{role} missed" in reason, reason
     run_dir = Path(s["run_dir"])
     recs = {r: np.load(run_dir / f"{r}.npy") for r in ("master", "slave")}
     for r in recs.values():
@@ -150,7 +158,9 @@ async def test_sigstop_half_a_second(tmp_path, role):
         stop_t = _events(s, "fault", "link")[0]["t_s"]
         assert [e["fault"] for e in _events(s, "fault")] == ["sigstop", "sigcont"]
         watchers = ["master", "slave"]
-        arrive = 0.0          # the link itself stops releasing
+        # the samples it forwarded before the stop are already held by the receivers,
+        # which see the silence one delay later, as for a stopped sender
+        arrive = T_DELAY
     else:
         # the stopped loop: one stall of ~0.5 s, caught up by running the missed ticks
         rs = s["roles"][role]
@@ -262,7 +272,10 @@ async def test_link_restart_midrun_cli(tmp_path):
          "constant_200ms", "--runs-dir", str(tmp_path), "--run-id", run_id,
          "--restart-link-at", "2"], tmp_path)
     s = _summary(rc, out, err)
-    assert rc == 0 and s["ok"], (s["exit_codes"], err[-2000:])
+    # completed; faithful or not: the new link process competes with the loops for the
+    # machine's two cores while it starts (then ok is false with the reason, exit 3)
+    assert rc in (0, 3) and s["completed"], (s["exit_codes"], err[-2000:])
+    assert s["ok"] == (rc == 0) == s["fidelity"]["faithful"]
     run_dir = Path(s["run_dir"])
     assert json.loads((run_dir / "start.json").read_text())["t_start_wall"] > 0
     faults = [e["fault"] for e in _events(s, "fault", "link")]
@@ -284,8 +297,9 @@ async def test_link_restart_midrun_cli(tmp_path):
         assert back[0] - MARGIN_S <= ep["t_exit_s"] <= back[0] + T_DELAY + 1.0 + MARGIN_S
         k_in, k_out = int(t_seen * 1000), int(ep["t_exit_s"] * 1000)
         assert rec["safe"][k_in + 1:k_out].all()
-        # rx_seq is stuck while the link is away and advances again after
-        assert rec["rx_seq"][k_out - 1] <= rec["rx_seq"][k_in] + 1
+        # while the link is away only what it had forwarded before the kill (held by the
+        # receiver until due, up to T_DELAY) arrives, nothing sent after; then it advances
+        assert rec["rx_seq"][k_out - 1] <= (t_kill + MARGIN_S) * 1000
         assert rec["rx_seq"][-1] >= rec["rx_seq"][k_out] + 0.8 * (n - k_out)
         assert all("t_exit_s" in e for e in _not_the_end(s, side, dur))
     # the link's log: both generations, each direction's seq increasing within each

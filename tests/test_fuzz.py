@@ -216,7 +216,9 @@ SCHEMA = {
     "experiment": {"controller": "str", "profile": "str", "scenario": "str",
                    "duration_s": "num", "seed": "int"},
     "link": {"netem": "netem", "order": "str"},
-    "realtime": {"sched_fifo": "bool", "spin_us": "int", "priority": "int"},
+    "realtime": {"sched_fifo": "bool", "spin_us": "int", "priority": "int",
+                 "max_miss_frac": "num", "max_lateness_p99_ms": "num",
+                 "max_delay_error_p99_ms": "num", "max_late_frac": "num"},
 }
 
 _junk_name = st.sampled_from(["", " ", "a\nb", "mode ", "Name", "zenoh.mode", "x" * 300,
