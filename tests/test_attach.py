@@ -129,9 +129,9 @@ async def test_dash_and_a_plain_zenoh_client_attach_to_a_run_with_no_flags(tmp_p
     assert seen[f"{entry['key_base']}/telemetry/link"]["T_m2s"] > 0
 
     rc, out, err = await run
-    assert rc == 0, err[-2000:]
+    assert rc in (0, 3), err[-2000:]                   # 3: completed, not faithful (loaded)
     summary = json.loads(out)                           # --json stdout: exactly one object
-    assert summary["ok"] and summary["run_id"] == entry["run_id"]
+    assert summary["completed"] and summary["run_id"] == entry["run_id"]
     assert summary["attach"] == {"endpoint": entry["endpoint"], "key_base": entry["key_base"],
                                  "registry": str(runs_dir / entry["run_id"] / runs.ENTRY),
                                  "site": entry["site"]}
@@ -141,7 +141,7 @@ async def test_dash_and_a_plain_zenoh_client_attach_to_a_run_with_no_flags(tmp_p
     # after the end: the entry says so, the dashboard says so (one line, exit 2), and
     # report's default is this run's folder
     ended = json.loads((runs_dir / entry["run_id"] / runs.ENTRY).read_text())
-    assert ended["ended_at"] is not None and ended["ok"] is True
+    assert ended["ended_at"] is not None and ended["ok"] is summary["ok"]
     rc, out, err = await run_cli(["dash"], tmp_path, timeout=PROC_TIMEOUT_S)
     assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1, err
     assert "ended" in err and entry["run_id"] in err and "Traceback" not in err

@@ -179,10 +179,10 @@ def test_compose_topology_runs(image, podman_ready, tmp_path):
         code = int(w.stdout.strip().splitlines()[-1])
         logs = _logs(project)
         summary_path = runs / run_id / "summary.json"
-        assert code == 0, f"conductor exited {code}\n{logs}"
+        assert code in (0, 3), f"conductor exited {code}\n{logs}"   # 3: not faithful
         assert summary_path.exists(), f"no {summary_path}\n{logs}"
         s = json.loads(summary_path.read_text())
-        assert s["ok"] is True, f"summary not ok: {json.dumps(s)[:2000]}\n{logs}"
+        assert s["completed"] is True, f"summary not complete: {json.dumps(s)[:2000]}\n{logs}"
         assert s["roles_missing"] == []
         for role in ("link", "slave", "master"):
             assert s["roles"][role] is not None, role

@@ -33,6 +33,18 @@ def _summary(out: str) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def _completed(rc: int, out: str, err: str) -> dict:
+    """The summary of a run that completed; faithful (exit 0) or, on a loaded machine, not
+    (exit 3, ok false, the reason: the fidelity verdict is tested in test_fidelity.py).
+    These tests check what the run computed, which the receivers' hold makes independent
+    of the loops' timing."""
+    assert rc in (0, 3), err[-2000:]
+    s = _summary(out)
+    assert s["completed"], s.get("exit_codes")
+    assert s["ok"] == (rc == 0) == s["fidelity"]["faithful"], s["fidelity"]
+    return s
+
+
 def _agrees_with_lockstep(s: dict, profile: str, duration: float) -> None:
     """The run's master and slave trajectories against the lockstep run of the same
     experiment. The link plans each sample with the simulator's policy from its send
@@ -63,9 +75,7 @@ async def test_constant_delay_run_agrees_with_lockstep(tmp_path):
     """Same profile, constant delays, no jitter: the distributed run is the lockstep run."""
     rc, out, err = await run_cli(["run", "--no-dash", "--no-fifo", "--duration", "4", "--profile",
                                "constant_200ms", "--json", "--runs-dir", str(tmp_path)], tmp_path)
-    assert rc == 0, err[-2000:]
-    s = _summary(out)
-    assert s["ok"]
+    s = _completed(rc, out, err)
     _agrees_with_lockstep(s, "constant_200ms", 4.0)
 
 
@@ -77,9 +87,7 @@ async def test_link_stopped_50ms_changes_no_delay(tmp_path):
     rc, out, err = await run_cli(["run", "--no-dash", "--no-fifo", "--duration", "4", "--profile",
                                   "constant_200ms", "--fault", "stop:link@2:0.05", "--json",
                                   "--runs-dir", str(tmp_path)], tmp_path)
-    assert rc == 0, err[-2000:]
-    s = _summary(out)
-    assert s["ok"], s
+    s = _completed(rc, out, err)
     faults = [e["fault"] for e in s["events"] if e.get("event") == "fault"]
     assert faults == ["sigstop", "sigcont"], s["events"]
     assert s["roles"]["link"]["delay_error_max_ms"] >= 40.0, s["roles"]["link"]
@@ -89,8 +97,7 @@ async def test_link_stopped_50ms_changes_no_delay(tmp_path):
 async def test_sharp_varying_run_stays_passive(tmp_path):
     rc, out, err = await run_cli(["run", "--no-dash", "--no-fifo", "--duration", "6", "--profile",
                                "sharp_varying", "--json", "--runs-dir", str(tmp_path)], tmp_path)
-    assert rc == 0, err[-2000:]
-    s = _summary(out)
+    s = _completed(rc, out, err)
     m = s["metrics"]
     _agrees_with_lockstep(s, "sharp_varying", 6.0)
     sim = run_experiment(make_experiment("proposed", "sharp_varying", "free", 6.0, 0)).metrics
@@ -171,8 +178,7 @@ async def test_garbage_on_the_run_keys_is_counted_not_fatal(tmp_path):
                     p.put(j)
             await asyncio.sleep(0.02)
     rc, out, err = await task
-    s = _summary(out)
-    assert rc == 0 and s["ok"], err[-2000:]
+    s = _completed(rc, out, err)
     assert s["roles"]["master"]["rejected_total"] > 0
     assert s["roles"]["slave"]["rejected_total"] > 0
     assert s["roles"]["link"]["counters"]["m2s"]["undecodable"] > 0
@@ -210,7 +216,8 @@ async def test_two_network_namespaces(tmp_path):
             f"site=config.with_overrides(config.load_site({site_m!r}), run_id={run_id!r});"
             "exp=make_experiment('proposed','constant_200ms','free',3.0,0);"
             f"s=conduct(site, exp, Path({str(out_dir)!r}));"
-            "print(json.dumps({'ok': s['ok'], 'metrics': s.get('metrics', {})}, default=str))"
+            "print(json.dumps({'ok': s['ok'], 'completed': s['completed'],"
+            " 'metrics': s.get('metrics', {})}, default=str))"
         )
         cond = await asyncio.create_subprocess_exec(
             "ip", "netns", "exec", a, sys.executable, "-c", code, cwd=tmp_path,
@@ -225,7 +232,7 @@ async def test_two_network_namespaces(tmp_path):
             logs.append(p.stdout.read().decode(errors="replace")[-800:])
         assert cond.returncode == 0, (err.decode()[-1500:], logs)
         s = json.loads(out.decode().strip().splitlines()[-1])
-        assert s["ok"], s
+        assert s["completed"], s
         assert [p.returncode for p in procs] == [0, 0, 0]
         m = s["metrics"]
         assert m["ticks"] == 3000

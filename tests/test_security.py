@@ -391,7 +391,8 @@ def tls_run(tmp_path_factory):
             f"site=config.with_overrides(config.load_site({site_m!r}), run_id={run_id!r});"
             f"exp=make_experiment('proposed','constant_200ms','free',{duration}.0,0);"
             f"s=conduct(site, exp, Path({str(out_dir)!r}));"
-            "print(json.dumps({'ok': s['ok'], 'metrics': s.get('metrics', {}),"
+            "print(json.dumps({'ok': s['ok'], 'completed': s['completed'],"
+            " 'metrics': s.get('metrics', {}),"
             " 'roles': s.get('roles'), 'events': s.get('events')}, default=str))"
         )
         cond = spawn(a, code, py=True)
@@ -439,7 +440,7 @@ def tls_run(tmp_path_factory):
 def test_tls_two_host_run_works(tls_run):
     s = tls_run["summary"]
     assert s is not None, tls_run["out"]["cond"][1][-3000:]
-    assert s["ok"], (s, tls_run["logs"])
+    assert s["completed"], (s, tls_run["logs"])
     assert tls_run["codes"] == [0, 0, 0], tls_run["logs"]
     m = s["metrics"]
     assert m["ticks"] == 6000
@@ -469,7 +470,7 @@ def test_insider_without_link_identity_changes_nothing(tls_run):
     assert r["received"] > 0                                 # and sees the run (telemetry)
     # its spoofed alive/slave token reached no one: the run saw the real roles only
     s = tls_run["summary"]
-    assert s["ok"], s
+    assert s["completed"], s
     for role in ("slave", "master"):
         rs = s["roles"][role]
         assert rs["rejected_total"] == 0, rs["rejected"]    # nothing reached the decoder

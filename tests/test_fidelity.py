@@ -1,0 +1,163 @@
+"""The fidelity verdict of a real-time run (issue 11): tolerances, reasons, exit status."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import time
+import uuid
+
+import pytest
+
+from teleop_net import config
+from teleop_net.config import RealtimeConf
+from teleop_net.errors import InputError
+from teleop_net.fidelity import verdict
+from teleop_net.runtime_cli import run_exit_status
+
+from proc_helpers import TN, run_cli
+
+
+def _side(**kw) -> dict:
+    base = {"ticks": 10000, "misses": 10, "miss_frac": 0.001, "lateness_p99_us": 300.0,
+            "rx_consumed": 9800, "rx_late": 0, "rx_late_max_ms": 0.0,
+            "rx_delay_error_p99_ms": 0.99}
+    base.update(kw)
+    return base
+
+
+def _roles(**sides) -> dict:
+    r = {"master": _side(), "slave": _side(),
+         "link": {"counters": {"m2s": {"forwarded_late": 0}, "s2m": {"forwarded_late": 0}},
+                  "delay_error_p99_ms": 3.0}}
+    r.update(sides)
+    return r
+
+
+def test_a_run_within_tolerances_is_faithful():
+    v = verdict(_roles(), RealtimeConf())
+    assert v["faithful"] and v["reason"] == ""
+    assert v["roles"]["master"]["rx_late_frac"] == 0.0
+    assert v["roles"]["link"]["forwarded_late"] == 0
+    assert v["tolerances"]["max_miss_frac"] == RealtimeConf().max_miss_frac
+
+
+@pytest.mark.parametrize("side, kw, words", [
+    ("slave", {"miss_frac": 0.2, "misses": 2000}, "slave missed 20.0 % of its deadlines"),
+    ("master", {"lateness_p99_us": 45_000.0}, "master tick lateness p99 45.0 ms"),
+    ("slave", {"rx_delay_error_p99_ms": 7.5}, "slave saw delays off by 7.50 ms p99"),
+    ("master", {"rx_late": 50, "rx_late_max_ms": 12.0}, "master got 50 samples after they were due"),
+])
+def test_each_tolerance_makes_a_run_unfaithful_with_one_line(side, kw, words):
+    v = verdict(_roles(**{side: _side(**kw)}), RealtimeConf())
+    assert not v["faithful"]
+    assert v["reason"].startswith("not faithful: ") and words in v["reason"]
+    assert "\n" not in v["reason"]
+    other = "master" if side == "slave" else "slave"
+    assert f"{other} " not in v["reason"]
+
+
+def test_tolerances_come_from_the_site_and_calibration_explains_a_bad_machine(tmp_path):
+    site = tmp_path / "s.toml"
+    site.write_text('name = "s"\n[realtime]\nmax_miss_frac = 0.5\nmax_lateness_p99_ms = 100\n')
+    tol = config.load_site(site).realtime
+    slow = _side(miss_frac=0.2, misses=2000, lateness_p99_us=45_000.0)
+    assert verdict(_roles(slave=slow), tol)["faithful"]          # looser tolerances
+    bad = {"ticks": 1000, "misses": 300, "miss_frac": 0.3, "lateness_p99_us": 80_000.0}
+    v = verdict(_roles(slave=slow), RealtimeConf(), calibration=bad)
+    assert not v["faithful"] and "the bare loop alone" in v["reason"]
+    assert v["calibration"] == bad
+
+
+@pytest.mark.parametrize("field, value, words", [
+    ("max_miss_frac", "2.0", "not a fraction"), ("max_late_frac", "-0.1", "not a fraction"),
+    ("max_lateness_p99_ms", "0", "must be finite and > 0"),
+    ("max_delay_error_p99_ms", '"x"', "expected a number")])
+def test_bad_tolerances_are_refused_with_one_line(tmp_path, field, value, words):
+    site = tmp_path / "s.toml"
+    site.write_text(f'name = "s"\n[realtime]\n{field} = {value}\n')
+    with pytest.raises(InputError) as e:
+        config.load_site(site)
+    assert f"realtime.{field}" in str(e.value) and words in str(e.value)
+
+
+def test_exit_status_separates_unfaithful_from_failed(capsys):
+    ok = {"ok": True, "completed": True, "fidelity": {"faithful": True}}
+    assert run_exit_status(ok) == 0
+    slow = {"ok": False, "completed": True,
+            "fidelity": {"faithful": False, "reason": "not faithful: slave missed 9 %"}}
+    assert run_exit_status(slow) == 3
+    assert capsys.readouterr().err.strip() == "teleop-net run: not faithful: slave missed 9 %"
+    failed = {"ok": False, "completed": False, "fidelity": {"faithful": False, "reason": "x"}}
+    assert run_exit_status(failed) == 1
+
+
+def test_calibrate_command_reports_a_bare_loop():
+    r = subprocess.run([*TN, "calibrate", "--seconds", "0.3", "--no-fifo", "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    st = json.loads(r.stdout)
+    assert st["ticks"] == 300 and 0 <= st["misses"] <= 300
+    assert st["lateness_p50_us"] <= st["lateness_p99_us"] <= st["lateness_max_us"]
+    assert st["sched_fifo"] is False
+
+
+HOG = r"""
+import os, sys, time
+cpu, start, bursts, burst_s = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
+os.sched_setaffinity(0, {cpu})
+os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(95))   # above the roles (80, 85)
+time.sleep(max(0.0, start - time.time()))
+for i in range(bursts):
+    t_end = start + i + burst_s
+    while time.time() < t_end:
+        pass
+    time.sleep(max(0.0, start + i + 1 - time.time()))
+"""
+
+
+def _fifo_available() -> str | None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        return None
+    except (PermissionError, OSError, AttributeError) as e:
+        return f"SCHED_FIFO not permitted here: {e}"
+
+
+@pytest.mark.slow
+async def test_a_run_starved_by_a_cpu_hog_says_it_was_not_faithful(tmp_path):
+    """Two SCHED_FIFO hogs (one per CPU, priority 95 > the roles' 80/85) take 350 ms of
+    every second for 4 s of a 7 s run: the run completes, but reports ``ok`` false with
+    the reason (the sides' misses) and exits 3."""
+    why = _fifo_available()
+    if why:
+        pytest.skip(why)
+    run_id = "hog-" + uuid.uuid4().hex[:6]
+    task = asyncio.create_task(run_cli(
+        ["run", "--no-dash", "--json", "--duration", "7", "--profile", "constant_200ms",
+         "--runs-dir", str(tmp_path), "--run-id", run_id], tmp_path))
+    for _ in range(6000):                                   # until the run is going
+        await asyncio.sleep(0.05)
+        if (tmp_path / run_id / "chunks" / "master-000001.npy").exists() or task.done():
+            break
+    assert not task.done(), "the run ended before the hog"
+    start = time.time() + 0.2
+    hogs = [subprocess.Popen([sys.executable, "-c", HOG, str(cpu), str(start), "4", "0.35"])
+            for cpu in sorted(os.sched_getaffinity(0))[:2]]
+    try:
+        rc, out, err = await task
+    finally:
+        for h in hogs:
+            h.wait(timeout=30)
+    s = json.loads(out.strip().splitlines()[-1])
+    assert s["completed"], s.get("exit_codes")
+    assert rc == 3 and not s["ok"] and not s["fidelity"]["faithful"], (rc, s["fidelity"])
+    reason = s["fidelity"]["reason"]
+    assert "missed" in reason and "\n" not in reason, reason
+    assert f"teleop-net run: {reason}" in err
+    for side in ("master", "slave"):
+        assert s["fidelity"]["roles"][side]["miss_frac"] > s["fidelity"]["tolerances"]["max_miss_frac"]
