@@ -214,8 +214,8 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
         if not start_evt.wait(opts.start_timeout_s):
             raise TimeoutError(f"{role}: no start signal within {opts.start_timeout_s:g} s")
         # common start: the launcher names a wall-clock instant; on one host all roles
-        # start together, across hosts they start within the clock offset (no sync needed:
-        # each side runs on its own clock, delays are applied by the link on arrival).
+        # start together, across hosts within the hosts' clock offset, which is also how
+        # far from exact the held delays are there (the due instants are on this clock).
         delay = float(start_msg.get("t_start_wall", time.time())) - time.time()
         t0_ns = time.perf_counter_ns() + int(max(delay, 0.0) * 1e9)
         status["state"] = "running"
