@@ -380,6 +380,8 @@ def test_run_shows_live_dashboard_in_tmux(tmp_path):
         assert panels, "the dashboard never showed the master/slave/link panels"
         assert len(seen_t) >= 3, f"the run time did not advance on screen: {seen_t}"
         assert final, "the run did not end"
-        assert "RUN-EXITED-0" in final and "teleop-net run" in final   # the summary table
+        # the summary table; exit 0, or 3 when the run completed but a loaded machine made
+        # it not faithful (the fidelity verdict, tests/test_fidelity.py)
+        assert ("RUN-EXITED-0" in final or "RUN-EXITED-3" in final) and "teleop-net run" in final
     finally:
         subprocess.run(["tmux", "kill-session", "-t", name], env=env, capture_output=True)

@@ -308,6 +308,8 @@ lock = threading.Lock()
 scratch = np.zeros(PK_WIDTH)
 def on_data(data, k):
     try:                       # its own samples come back to it locally: not counted
+        if k.endswith("/ahead"):
+            data = codec.decode_ahead(data)[1]
         codec.decode_sample(data, scratch)
         if scratch[PK_SEQ] >= seq0:
             return
