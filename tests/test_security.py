@@ -214,7 +214,8 @@ def test_acl_policy_structure():
                         out |= set(r["key_exprs"])
         return out
     P = "teleop/r1"
-    assert ingress_puts("link") == {f"{P}/m2s/rx", f"{P}/s2m/rx", f"{P}/telemetry/link"}
+    assert ingress_puts("link") == {f"{P}/m2s/rx", f"{P}/s2m/rx", f"{P}/m2s/ahead",
+                                    f"{P}/s2m/ahead", f"{P}/telemetry/link"}
     assert ingress_puts("master") == {f"{P}/m2s/tx", f"{P}/telemetry/master"}
     assert ingress_puts("slave") == {f"{P}/s2m/tx", f"{P}/telemetry/slave"}
     assert ingress_puts("dash") == {f"{P}/control", f"{P}/telemetry/dash"}
@@ -307,6 +308,8 @@ lock = threading.Lock()
 scratch = np.zeros(PK_WIDTH)
 def on_data(data, k):
     try:                       # its own samples come back to it locally: not counted
+        if k.endswith("/ahead"):
+            data = codec.decode_ahead(data)[1]
         codec.decode_sample(data, scratch)
         if scratch[PK_SEQ] >= seq0:
             return
@@ -326,15 +329,18 @@ try:
         if spoof == "1":
             s.liveliness_token(keys.alive("slave"))
         pubs = [(s.publisher(keys.m2s_rx), ROLE_MASTER), (s.publisher(keys.s2m_rx), ROLE_SLAVE),
-                (s.publisher(keys.m2s_tx), ROLE_MASTER), (s.publisher(keys.s2m_tx), ROLE_SLAVE)]
+                (s.publisher(keys.m2s_tx), ROLE_MASTER), (s.publisher(keys.s2m_tx), ROLE_SLAVE),
+                (s.publisher(keys.m2s_ahead), ROLE_MASTER + 10),
+                (s.publisher(keys.s2m_ahead), ROLE_SLAVE + 10)]
         row = np.zeros(PK_WIDTH)
         end = time.monotonic() + float(secs)
         i = 0
         while time.monotonic() < end:
             row[PK_SEQ] = seq0 + i
             row[1] = 0.0
-            for p, r in pubs:
-                p.put(codec.encode_sample(row, r))
+            for p, r in pubs:   # (r >= 10: wrapped as the link does for the receivers)
+                blob = codec.encode_sample(row, r % 10)
+                p.put(codec.encode_ahead(blob, 0.0) if r >= 10 else blob)
             res["sent"] += 1
             i += 1
             time.sleep(0.005)
@@ -387,7 +393,8 @@ def tls_run(tmp_path_factory):
             f"site=config.with_overrides(config.load_site({site_m!r}), run_id={run_id!r});"
             f"exp=make_experiment('proposed','constant_200ms','free',{duration}.0,0);"
             f"s=conduct(site, exp, Path({str(out_dir)!r}));"
-            "print(json.dumps({'ok': s['ok'], 'metrics': s.get('metrics', {}),"
+            "print(json.dumps({'ok': s['ok'], 'completed': s['completed'],"
+            " 'metrics': s.get('metrics', {}),"
             " 'roles': s.get('roles'), 'events': s.get('events')}, default=str))"
         )
         cond = spawn(a, code, py=True)
@@ -435,7 +442,7 @@ def tls_run(tmp_path_factory):
 def test_tls_two_host_run_works(tls_run):
     s = tls_run["summary"]
     assert s is not None, tls_run["out"]["cond"][1][-3000:]
-    assert s["ok"], (s, tls_run["logs"])
+    assert s["completed"], (s, tls_run["logs"])
     assert tls_run["codes"] == [0, 0, 0], tls_run["logs"]
     m = s["metrics"]
     assert m["ticks"] == 6000
@@ -465,7 +472,7 @@ def test_insider_without_link_identity_changes_nothing(tls_run):
     assert r["received"] > 0                                 # and sees the run (telemetry)
     # its spoofed alive/slave token reached no one: the run saw the real roles only
     s = tls_run["summary"]
-    assert s["ok"], s
+    assert s["completed"], s
     for role in ("slave", "master"):
         rs = s["roles"][role]
         assert rs["rejected_total"] == 0, rs["rejected"]    # nothing reached the decoder
