@@ -397,6 +397,8 @@ def render_side(snap: Snapshot, role: str, now: float | None = None, *, spark_wi
     lp.append(f"late p99 {fmt(_num(d.get('late_p99_us')), '.0f')} us  "
               f"max {fmt(_num(d.get('late_max_us')), '.0f')} us  ")
     lp.append(f"misses {misses}", style="bold red" if misses else "")
+    rx_late = int(_num(d.get("rx_late"), 0))
+    lp.append(f"  rx late {rx_late}", style="bold red" if rx_late else "dim")
     lp.append(f"  rej {int(_num(d.get('rejected'), 0))}  sat {int(_num(d.get('sat'), 0))}  "
               f"rx age {fmt(1e3 * rx_age, '.0f') if rx_age >= 0 else '-'} ms")
     parts.append(lp)

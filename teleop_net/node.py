@@ -277,7 +277,7 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
                 if opts.telemetry and k % TELEMETRY_EVERY == 0:
                     tel.put(codec.encode_telemetry(
                         _telemetry(role, k, t, rec, st.cs, loop, rejects, live, peer, safe,
-                                   safe_reason)))
+                                   safe_reason, hold)))
         finally:
             if ran % CHUNK_TICKS:
                 writer.submit(ran - ran % CHUNK_TICKS, ran)
@@ -306,7 +306,7 @@ def _cause(reason: str) -> str:
     return reason.split(" for ", 1)[0]
 
 
-def _telemetry(role, k, t, rec, cs, loop, rejects, live, peer, safe, reason) -> dict:
+def _telemetry(role, k, t, rec, cs, loop, rejects, live, peer, safe, reason, hold=None) -> dict:
     """A 50 Hz snapshot for dashboards (plain numbers; last second's activity)."""
     row = rec[k]
     lo = max(0, k - 999)
@@ -333,4 +333,6 @@ def _telemetry(role, k, t, rec, cs, loop, rejects, live, peer, safe, reason) -> 
         "peer_alive": bool(live.up(peer)), "link_alive": bool(live.up("link")),
         "safe": bool(safe), "safe_reason": reason if safe else "",
         "sat": int(cs[CS_N_SAT]), "viol": int(cs[CS_N_VIOL]),
+        "rx_late": int(hold.late) if hold else 0,
+        "rx_late_max_ms": float(hold.late_max_s * 1e3) if hold else 0.0,
     }
