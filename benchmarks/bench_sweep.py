@@ -11,9 +11,12 @@ slow and sharp profiles, free and contact, seeds) three ways, interleaved so the
 state is shared: (a) directly, ``make_experiment`` + ``run_experiment`` in a loop in this
 process; (b) through the sweep's own dispatch and storage (:func:`teleop_net.sweep._run_on`:
 batches of :func:`~teleop_net.sweep.auto_batch`, a Parquet part file per batch) on a
-LocalCluster of 1 worker process; (c) the same on 2 workers. The clusters are started once
-before the rounds (their start-up is reported apart) and their workers have loaded the
-kernels (the worker plugin). Medians over rounds.
+LocalCluster of 1 worker process; (c) the same on 2 workers. Each round starts its own
+clusters, one at a time (their start-up is reported apart, not timed in), whose workers have
+loaded the kernels (the worker plugin) and run a first small batch. Medians over rounds.
+CPU seconds too (this process's for (a); the workers' and this process's, which holds the
+client and the scheduler, for (b) and (c)), which the other load of a shared machine moves
+less than wall time.
 
 Also: dask's cost per task (no-op tasks on the 2-worker cluster), the pickled result bytes
 of one experiment (what a worker sends the client), the Parquet bytes per row, the
@@ -40,17 +43,25 @@ def _points(n: int, duration: float):
     return sw.expand(sw.parse_spec(raw, "bench"))[:n]
 
 
-def _direct(points) -> float:
+def _direct(points) -> tuple[float, float]:
+    """Wall and CPU seconds of the experiments run here, one after the other."""
     from teleop_net.sweep import _profile
     from teleop_net.sim import make_experiment, run_experiment
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for p in points:
         run_experiment(make_experiment(p.controller, _profile(p.profile), p.scenario,
                                        p.duration, p.seed))
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
-def _swept(cluster, points) -> tuple[float, int]:
+def _worker_cpu(client) -> float:
+    import psutil
+    return sum(client.run(lambda: sum(psutil.Process().cpu_times()[:2])).values())
+
+
+def _swept(cluster, points) -> tuple[float, int, float, float]:
+    """Wall s, batch, and the CPU s of the workers and of this process (client and
+    scheduler) over the sweep of ``points``."""
     from teleop_net import sweep as sw
     with tempfile.TemporaryDirectory() as tmp:
         store = sw.ResultStore(tmp)
@@ -60,12 +71,14 @@ def _swept(cluster, points) -> tuple[float, int]:
             store.write_part([sw.make_row(by_id[e], m, err, s, w) for e, m, err, s, w in results])
 
         b = sw.auto_batch(len(points), cluster.nthreads())
-        t0 = time.perf_counter()
+        w0 = _worker_cpu(cluster.client)
+        t0, c0 = time.perf_counter(), time.process_time()
         sw._run_on(cluster, points, b, None, finished, sw._Bar(0, 0, False))
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        wc = _worker_cpu(cluster.client) - w0
         n = len(store.rows())
     assert n == len(points), (n, len(points))
-    return dt, b
+    return dt, b, wc, dc
 
 
 def _noop(x):
@@ -88,30 +101,40 @@ def main(argv=None) -> int:
     sw.warm_worker()
     _direct(points[:4])  # this process's kernels loaded, profiles cached
 
-    clusters, start_s = {}, {}
-    for n in (1, 2):
-        t0 = time.perf_counter()
-        clusters[n] = sw.connect(workers=n)
-        start_s[n] = time.perf_counter() - t0
-    plugin_s = {n: list(c.client.run(sw.warm_worker).values()) for n, c in clusters.items()}
-    for c in clusters.values():   # one task per worker first: the first call's imports
-        _swept(c, points[:2 * c.nthreads()])
-
     res = {"direct": [], "w1": [], "w2": []}
-    batches = {}
+    cpu = {"direct": [], "w1": [], "w2": [], "w1_client": [], "w2_client": []}
+    batches, start_s, plugin_s, rss = {}, {1: [], 2: []}, {}, {}
     for _ in range(args.rounds):
-        res["direct"].append(_direct(points))
+        wall, c = _direct(points)
+        res["direct"].append(wall)
+        cpu["direct"].append(c)
         for n in (1, 2):
-            dt, batches[n] = _swept(clusters[n], points)
+            # a cluster of its own per round: no idle cluster's background work beside it
+            t0 = time.perf_counter()
+            cluster = sw.connect(workers=n)
+            start_s[n].append(time.perf_counter() - t0)
+            try:
+                plugin_s[n] = list(cluster.client.run(sw.warm_worker).values())
+                _swept(cluster, points[:2 * n])   # each worker's first call: imports, caches
+                dt, batches[n], wc, cc = _swept(cluster, points)
+                rss[n] = sorted(v / 2**20 for v in cluster.client.run(
+                    lambda: psutil.Process().memory_info().rss).values())
+            finally:
+                cluster.close()
             res[f"w{n}"].append(dt)
+            cpu[f"w{n}"].append(wc)
+            cpu[f"w{n}_client"].append(cc)
+    start_s = {n: statistics.median(v) for n, v in start_s.items()}
 
-    # dask's cost per task: no-op tasks on the 2-worker cluster, results gathered as they come
-    client = clusters[2].client
+    # dask's cost per task: no-op tasks on a 2-worker cluster, results gathered as they come
+    cluster = sw.connect(workers=2)
+    client = cluster.client
     t0 = time.perf_counter()
     futs = [client.submit(_noop, i, pure=False) for i in range(args.noop_tasks)]
     for _f, _r in as_completed(futs, loop=client.loop, with_results=True):
         pass
     noop_ms = (time.perf_counter() - t0) / args.noop_tasks * 1e3
+    cluster.close()
 
     one = sw.run_batch([points[0]])
     result_bytes = len(pickle.dumps(one))
@@ -121,12 +144,11 @@ def main(argv=None) -> int:
         part = store.write_part(rows)
         parquet_per_row = part.stat().st_size / len(rows)
         part1 = store.write_part(rows[:1]).stat().st_size
-    rss = {n: sorted(v / 2**20 for v in c.client.run(
-        lambda: psutil.Process().memory_info().rss).values()) for n, c in clusters.items()}
-    for c in clusters.values():
-        c.close()
 
     med = {k: statistics.median(v) for k, v in res.items()}
+    cmed = {k: statistics.median(v) for k, v in cpu.items()}
+    cpu_overhead = {n: (cmed[f"w{n}"] + cmed[f"w{n}_client"]) / cmed["direct"] - 1.0 for n in (1, 2)}
+    worker_cpu_overhead = {n: cmed[f"w{n}"] / cmed["direct"] - 1.0 for n in (1, 2)}
     n = len(points)
     eps = {k: n / v for k, v in med.items()}
     overhead = med["w1"] / med["direct"] - 1.0
@@ -136,6 +158,8 @@ def main(argv=None) -> int:
         "batch": batches, "median_s": med, "all_s": res,
         "experiments_per_s": eps, "speedup_2w_over_1w": eps["w2"] / eps["w1"],
         "overhead_1w_vs_direct": overhead, "direct_ms_per_experiment": per_exp_ms,
+        "cpu_median_s": cmed, "cpu_all_s": cpu, "cpu_overhead_vs_direct": cpu_overhead,
+        "worker_cpu_overhead_vs_direct": worker_cpu_overhead,
         "cluster_start_s": start_s, "plugin_warm_s": plugin_s, "noop_task_ms": noop_ms,
         "result_pickle_bytes": result_bytes, "parquet_bytes_per_row_100": parquet_per_row,
         "parquet_bytes_1_row_part": part1, "worker_rss_MiB": rss,
@@ -148,6 +172,9 @@ def main(argv=None) -> int:
               f"{med[f'w{k}']:.2f} | {eps[f'w{k}']:.1f} |")
     print(f"\n2 workers / 1 worker: {eps['w2'] / eps['w1']:.2f}x; sweep on 1 worker vs direct: "
           f"{overhead * 100:+.1f} % ({per_exp_ms:.1f} ms per experiment direct)")
+    print(f"CPU s (median): direct {cmed['direct']:.2f}; 1 worker {cmed['w1']:.2f} + client "
+          f"{cmed['w1_client']:.2f} ({cpu_overhead[1] * 100:+.1f} %); 2 workers {cmed['w2']:.2f} + "
+          f"client {cmed['w2_client']:.2f} ({cpu_overhead[2] * 100:+.1f} %)")
     print(f"cluster start {start_s[1]:.1f} s / {start_s[2]:.1f} s; no-op task {noop_ms:.2f} ms; "
           f"result {result_bytes} B pickled; Parquet {parquet_per_row:.0f} B/row in a 100-row "
           f"part, {part1} B for a 1-row part; worker RSS MiB {rss}")
