@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 
+from .pages import mapped
+
 CONTACT_THRESHOLD_NM = 0.005  # tau_e above this counts as "in contact" [N m]
 
 
@@ -56,7 +58,7 @@ def operator_reference(scenario: int, n: int, dt: float, hp: np.ndarray | None =
     if hp is None:
         hp = make_human_params(scenario)
     hp = np.asarray(hp, dtype=np.float64)
-    out = np.empty((3, n))
+    out = mapped((3, n))  # every element written below
     t = np.arange(n, dtype=np.float64) * dt  # k * dt, as the per-tick call took it
     home = hp[HP_Q_HOME:HP_Q_HOME + 3]
     if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:

@@ -15,8 +15,6 @@ hot in the caches and branch predictors at a time (BENCHMARKS.md).
 from __future__ import annotations
 
 import math
-import mmap
-import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +32,7 @@ from .kernels.operator import (
 )
 from .kernels.side import SideParams, make_side_state, side_tick
 from .metrics import compute_metrics, operator_reference
+from .pages import mapped
 from .profiles import Profile, load_profile, profile_arrays
 from .robots import make_plant_params
 
@@ -202,40 +201,11 @@ class SimResult:
     counters: dict
 
 
-_MADV_POPULATE_WRITE = 23  # Linux >= 5.14: fault pages in writable, contents untouched
-_madvise = None
-
-
-def _populate(a: np.ndarray) -> bool:
-    """Map the pages of ``a`` now (``madvise(MADV_POPULATE_WRITE)``); False if the system
-    cannot (not Linux, an older kernel)."""
-    global _madvise
-    if _madvise is None:
-        _madvise = False
-        if sys.platform.startswith("linux"):
-            try:
-                import ctypes
-                libc = ctypes.CDLL(None, use_errno=True)
-                libc.madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
-                libc.madvise.restype = ctypes.c_int
-                _madvise = libc.madvise
-            except (OSError, AttributeError):
-                pass
-    if not _madvise or a.nbytes == 0:
-        return False
-    page = mmap.PAGESIZE
-    start = a.ctypes.data & ~(page - 1)
-    return _madvise(start, a.ctypes.data + a.nbytes - start, _MADV_POPULATE_WRITE) == 0
-
-
 def _touched(shape) -> np.ndarray:
-    """A float64 array for the kernel to write every element of, its pages already mapped:
-    by the OS when it can (no write pass; contents unspecified), else by filling it with
-    zeros. Mapped lazily, the pages would fault inside the loop (BENCHMARKS.md)."""
-    a = np.empty(shape)
-    if not _populate(a):
-        a.fill(0.0)
-    return a
+    """A float64 array for the kernel to write every element of, its pages already mapped
+    (:func:`teleop_net.pages.mapped`; contents unspecified). Mapped lazily, the pages would
+    fault inside the loop (BENCHMARKS.md)."""
+    return mapped(shape)
 
 
 def run_experiment(exp: Experiment) -> SimResult:

@@ -246,8 +246,12 @@ def test_recordings_do_not_depend_on_the_buffers_initial_contents(monkeypatch, f
     assert got.metrics.keys() == ref.metrics.keys()
 
 
-def test_touched_arrays_are_mapped_float64():
-    from teleop_net import sim
-    a = sim._touched((5000, 57))
-    assert a.shape == (5000, 57) and a.dtype == np.float64 and a.flags.c_contiguous
-    assert sim._touched((0, 57)).shape == (0, 57)
+def test_touched_arrays_are_mapped_float64(monkeypatch):
+    from teleop_net import pages, sim
+    for shape in ((5000, 57), (0, 57), (10, 2)):
+        a = sim._touched(shape)
+        assert a.shape == shape and a.dtype == np.float64 and a.flags.c_contiguous
+        a[...] = 1.0
+    monkeypatch.setattr(pages, "populate", lambda a, huge=False: False)  # no madvise
+    a = pages.mapped((5000, 57))
+    assert a.shape == (5000, 57) and not a.any()  # the fallback fills with zeros

@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from ..jit import helper, kernel, njit
+from ..pages import mapped
 from .layout import (
     R_A, R_CIN, R_COUT, R_E, R_EC, R_ES, R_GC, R_GS, R_NSAT, R_NVIOL, R_PCP, R_PCS, R_PCX,
     R_PSS, R_Q, R_QD, R_QR, R_SAFE, R_TAU, R_TEST, R_TEXT, R_TR, R_VI,
@@ -76,8 +77,8 @@ def make_stats(n: int) -> tuple:
     n_dtau = 3 * max(n - 1, 0)
     return (np.zeros(ne), np.zeros(ne), np.full(N_ERR, -np.inf), np.full(N_ERR, -np.inf),
             np.zeros(4, dtype=np.int64), np.zeros(4, dtype=np.int64), np.zeros(9), np.zeros(9),
-            side, np.zeros(N_RUN), np.empty(n_dtau), np.empty(n_dtau), np.empty(n),
-            np.empty(n), np.empty((9, n)))
+            side, np.zeros(N_RUN), mapped(n_dtau), mapped(n_dtau), mapped(n), mapped(n),
+            mapped((9, n)))
 
 
 @helper
