@@ -168,7 +168,7 @@ def cmd_profiles(args) -> int:
 
 def cmd_warm(args) -> int:
     from .warm import warm
-    summary = warm()
+    summary = warm(jobs=args.jobs)
     if args.json:
         _print_json(summary)
     else:
@@ -232,6 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("warm", help="compile the kernels now (first run on a machine), "
                                     "so that later commands start at once")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="processes compiling at once on an empty cache (default 2)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_warm)
 

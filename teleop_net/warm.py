@@ -17,6 +17,10 @@ processes compiling the same kernels at once would take longer than one).
 from __future__ import annotations
 
 import importlib
+import io
+import json
+import os
+import subprocess
 import sys
 import threading
 import time
@@ -59,6 +63,7 @@ class CompileProgress:
         self.every_s = every_s
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.done: set = set()
+        self.names: set = set()   # module.qualname of every kernel compiled (all blocks)
         self.depth = 0
         self.total = None
         self.t0 = None
@@ -83,6 +88,9 @@ class CompileProgress:
             self.depth -= 1
             disp = (ev.data or {}).get("dispatcher")
             self.done.add(id(disp) if disp is not None else len(self.done))
+            fn = getattr(disp, "py_func", None)
+            if fn is not None:
+                self.names.add(f"{fn.__module__}.{fn.__qualname__}")
             self.t_last = time.monotonic()
             self._line(self._name(ev))
 
@@ -195,18 +203,77 @@ def _warm_profiles() -> None:
     profile_delay_at(t, d, 0.5)
 
 
-STEPS = (("lockstep simulator", _warm_sim), ("real-time node", _warm_node),
-         ("link", _warm_link), ("profiles", _warm_profiles))
+def _warm_metrics() -> None:
+    import numpy as np
+    from .kernels.layout import REC_WIDTH
+    from .kernels.operator import SCENARIO_FREE
+    from .metrics import compute_metrics, operator_reference
+    rec = np.zeros((64, REC_WIDTH))
+    compute_metrics(rec, rec.copy(), np.full((64, 2), 0.2), 1e-3,
+                    operator_reference(SCENARIO_FREE, 64, 1e-3))
 
 
-def warm(stream=None) -> dict:
-    """Compile (or load from the cache) every runtime's kernels; a summary dict."""
+# Two groups that share no kernel: the model's (simulator, node) and the rest. On a cold
+# cache the second compiles in a helper process while this one compiles the first (the
+# machine has 2 cores; the model group is the long one), then this process runs the
+# second group too, loading what the helper cached (or compiling what it did not get to).
+MODEL_STEPS = (("lockstep simulator", _warm_sim), ("real-time node", _warm_node))
+OTHER_STEPS = (("metrics", _warm_metrics), ("link", _warm_link), ("profiles", _warm_profiles))
+STEPS = MODEL_STEPS + OTHER_STEPS
+
+
+def _cache_is_empty() -> bool:
+    from . import jit
+    d = jit.cache_dir()
+    return not os.path.isdir(d) or not any(n.endswith(".nbi") for n in os.listdir(d))
+
+
+def _start_helper():
+    """``python -m teleop_net.warm --other`` in the background (None if it cannot start)."""
+    try:
+        return subprocess.Popen([sys.executable, "-m", "teleop_net.warm", "--other"],
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                text=True)
+    except OSError:
+        return None
+
+
+def warm(stream=None, jobs: int = 2) -> dict:
+    """Compile (or load from the cache) every runtime's kernels; a summary dict. With
+    ``jobs`` > 1 and an empty cache, the non-model kernels compile in a helper process."""
     t0 = time.monotonic()
+    helper = _start_helper() if jobs > 1 and _cache_is_empty() else None
+    helper_names: set = set()
     with CompileProgress(stream) as prog:
-        for _name, step in STEPS:
+        for _name, step in MODEL_STEPS:
             step()
-        compiled = prog.compiled
+        if helper is not None:
+            try:
+                out, _ = helper.communicate(timeout=600)
+                helper_names = set(json.loads(out or "{}").get("names", []))
+            except (subprocess.TimeoutExpired, ValueError):
+                helper.kill()
+        for _name, step in OTHER_STEPS:
+            step()
+        mine = set((prog._outer or prog).names) if prog.compiled else set()
         prog.finish()
     from . import jit
-    return {"compiled": compiled, "kernels": count_kernels(),
-            "seconds": round(time.monotonic() - t0, 3), "cache_dir": jit.cache_dir()}
+    return {"compiled": len(mine | helper_names), "compiled_by_helper": len(helper_names),
+            "kernels": count_kernels(), "seconds": round(time.monotonic() - t0, 3),
+            "cache_dir": jit.cache_dir()}
+
+
+def _helper_main() -> int:
+    """The helper process: compile :data:`OTHER_STEPS`; print how many compiled."""
+    with CompileProgress(io.StringIO()) as prog:
+        for _name, step in OTHER_STEPS:
+            step()
+        names = sorted(prog.names)
+    print(json.dumps({"compiled": len(names), "names": names}))
+    return 0
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] == ["--other"]:
+        sys.exit(_helper_main())
+    sys.exit(2)
