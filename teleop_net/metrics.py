@@ -163,7 +163,7 @@ def compute_metrics(rec_m: np.ndarray, rec_s: np.ndarray, delays: np.ndarray | N
     n_dtau = 3 * max(n - 1, 0)
     arrs = ks.make_stats(n)
     (sq_all, sq_half, mx_all, mx_half, cnt_all, cnt_half, q_sum, q_m2, side, run,
-     dtau_m, dtau_s, te_buf, th_buf, _) = arrs
+     dtau_m, dtau_s, te_buf, th_buf) = arrs
     dtau = (dtau_m, dtau_s)
     ks.rec_stats(m, s, qr if qr is not None else np.empty((3, 0)), qr is not None, float(dt),
                  CONTACT_THRESHOLD_NM, *arrs)

@@ -65,9 +65,9 @@ def _nan_min(a, b):
 
 
 def make_stats(n: int) -> tuple:
-    """The output and scratch arrays of :func:`rec_stats` for n ticks: (sq_all, sq_half,
-    mx_all, mx_half, cnt_all, cnt_half, q_sum, q_m2, side, run, dtau_m, dtau_s, te_buf,
-    th_buf, q_buf)."""
+    """The output arrays of :func:`rec_stats` for n ticks: (sq_all, sq_half, mx_all,
+    mx_half, cnt_all, cnt_half, q_sum, q_m2, side, run, dtau_m, dtau_s, te_buf, th_buf)
+    (the contact buffers mapped lazily: only the contact ticks' part is written)."""
     ne = N_ERR + 3
     side = np.zeros((2, N_SIDE))
     side[:, S_E_OVER_A] = -np.inf
@@ -77,8 +77,7 @@ def make_stats(n: int) -> tuple:
     n_dtau = 3 * max(n - 1, 0)
     return (np.zeros(ne), np.zeros(ne), np.full(N_ERR, -np.inf), np.full(N_ERR, -np.inf),
             np.zeros(4, dtype=np.int64), np.zeros(4, dtype=np.int64), np.zeros(9), np.zeros(9),
-            side, np.zeros(N_RUN), mapped(n_dtau), mapped(n_dtau), mapped(n), mapped(n),
-            mapped((9, n)))
+            side, np.zeros(N_RUN), mapped(n_dtau), mapped(n_dtau), np.empty(n), np.empty(n))
 
 
 @helper
@@ -163,7 +162,7 @@ def _side_row(r, i, sd, dtau):
 
 @kernel
 def rec_stats(m, s, qr, has_qr, dt, thr, sq_all, sq_half, mx_all, mx_half, cnt_all,
-              cnt_half, q_sum, q_m2, side, run, dtau_m, dtau_s, te_buf, th_buf, q_buf):
+              cnt_half, q_sum, q_m2, side, run, dtau_m, dtau_s, te_buf, th_buf):
     """One pass over the n rows of the recordings ``m``, ``s`` (n, REC_WIDTH), with the
     operator's reference ``qr`` (3, n) if ``has_qr``; ``thr``: the contact threshold
     [N m]; the other arrays from :func:`make_stats` (filled here).
@@ -175,7 +174,7 @@ def rec_stats(m, s, qr, has_qr, dt, thr, sq_all, sq_half, mx_all, mx_half, cnt_a
     of their group, then 3 of q_ref - q_m over all ticks, over the run and its second half
     (ticks from n // 2 on); ``mx_all``, ``mx_half``: their max |.|; ``cnt_all``,
     ``cnt_half``: the ticks counted per group; ``q_sum``, ``q_m2``: sums of q_ref, q_m, q_s
-    (9) and of their squared deviations from the means (``q_buf`` (9, n): scratch);
+    (9) and of their squared deviations from the means (a second pass);
     ``side``, ``run``: the per-side and the run's scalars (S_*, U_*)."""
     n = m.shape[0]
     h = n // 2
@@ -204,17 +203,13 @@ def rec_stats(m, s, qr, has_qr, dt, thr, sq_all, sq_half, mx_all, mx_half, cnt_a
         _err_group(s[i, R_TR] - s[i, R_TEST], s[i, R_TR + 1] - s[i, R_TEST + 1],
                    s[i, R_TR + 2] - s[i, R_TEST + 2], 3, second, sq_all, sq_half, mx_all,
                    mx_half, cnt_all, cnt_half)
-        # q_ref, q_m, q_s: sums, and kept for the second pass
+        # q_ref, q_m, q_s: sums (their deviations: the second pass)
         for j in range(3):
             qm = m[i, R_Q + j]
-            qs = s[i, R_Q + j]
-            q_buf[3 + j, i] = qm
-            q_buf[6 + j, i] = qs
             q_sum[3 + j] += qm
-            q_sum[6 + j] += qs
+            q_sum[6 + j] += s[i, R_Q + j]
             if has_qr:
                 qrj = qr[j, i]
-                q_buf[j, i] = qrj
                 q_sum[j] += qrj
                 d = qrj - qm
                 sq_all[N_ERR + j] += d * d
@@ -241,13 +236,32 @@ def rec_stats(m, s, qr, has_qr, dt, thr, sq_all, sq_half, mx_all, mx_half, cnt_a
         e_min = _nan_min(e_min, e_cum * dt)
     # np.std's second pass: squared deviations from the means
     if n > 0 and has_qr:
-        for j in range(9):
-            mean = q_sum[j] / n
-            acc = 0.0
-            for i in range(n):
-                d = q_buf[j, i] - mean
-                acc += d * d
-            q_m2[j] = acc
+        mr0, mr1, mr2 = q_sum[0] / n, q_sum[1] / n, q_sum[2] / n
+        mm0, mm1, mm2 = q_sum[3] / n, q_sum[4] / n, q_sum[5] / n
+        ms0, ms1, ms2 = q_sum[6] / n, q_sum[7] / n, q_sum[8] / n
+        a0 = a1 = a2 = b0 = b1 = b2 = c0 = c1 = c2 = 0.0
+        for i in range(n):
+            d = qr[0, i] - mr0
+            a0 += d * d
+            d = qr[1, i] - mr1
+            a1 += d * d
+            d = qr[2, i] - mr2
+            a2 += d * d
+            d = m[i, R_Q] - mm0
+            b0 += d * d
+            d = m[i, R_Q + 1] - mm1
+            b1 += d * d
+            d = m[i, R_Q + 2] - mm2
+            b2 += d * d
+            d = s[i, R_Q] - ms0
+            c0 += d * d
+            d = s[i, R_Q + 1] - ms1
+            c1 += d * d
+            d = s[i, R_Q + 2] - ms2
+            c2 += d * d
+        q_m2[0], q_m2[1], q_m2[2] = a0, a1, a2
+        q_m2[3], q_m2[4], q_m2[5] = b0, b1, b2
+        q_m2[6], q_m2[7], q_m2[8] = c0, c1, c2
     run[U_FINITE] = 1.0 if finite else 0.0
     run[U_N_CONTACT] = n_contact
     run[U_RES_X] = res_x
