@@ -15,6 +15,7 @@ hot in the caches and branch predictors at a time (BENCHMARKS.md).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -208,6 +209,31 @@ def _touched(shape) -> np.ndarray:
     return mapped(shape)
 
 
+THREAD_MIN_TICKS = 20_000  # runs this long compute the operator reference in a thread
+
+
+def _in_thread(f, *args):
+    """Start ``f(*args)`` in a thread; a function that waits for its result (or raises
+    its exception)."""
+    box: dict = {}
+
+    def target():
+        try:
+            box["value"] = f(*args)
+        except BaseException as e:  # re-raised in the caller's thread
+            box["error"] = e
+
+    th = threading.Thread(target=target, name=getattr(f, "__name__", "worker"), daemon=True)
+    th.start()
+
+    def result():
+        th.join()
+        if "error" in box:
+            raise box["error"]
+        return box["value"]
+    return result
+
+
 def run_experiment(exp: Experiment) -> SimResult:
     """Run one lockstep experiment and compute its metrics."""
     master, slave = make_sides(exp)
@@ -241,10 +267,15 @@ def run_experiment(exp: Experiment) -> SimResult:
     delays = _touched((n, 2))
     cursor = np.zeros(2, dtype=np.int64)   # profile interval of the last look-up, per direction
     tx_hold = np.zeros((chunk, PK_WIDTH))  # the master's packets of a chunk, until pushed
+    # the operator's reference depends on the scenario and the ticks only: numpy computes
+    # it on another core while the kernel runs (both release the GIL)
+    q_ref = _in_thread(operator_reference, SCENARIOS[exp.scenario], n, exp.dt) \
+        if n >= THREAD_MIN_TICKS else operator_reference(SCENARIOS[exp.scenario], n, exp.dt)
     _lockstep(n, exp.dt, chunk, master.state, master.params, slave.state, slave.params, pt, pT1, pT2,
               fwd, bwd, nm_f, nm_b, rng_f, rng_b, plan_f, plan_b, float(PACKET_BYTES),
               rx_m, rx_s, seq_buf, rel_buf, flag_buf, tx_s, rec_m, rec_s, delays, cursor, tx_hold)
-    q_ref = operator_reference(SCENARIOS[exp.scenario], n, exp.dt)
+    if callable(q_ref):
+        q_ref = q_ref()
     metrics = compute_metrics(rec_m, rec_s, delays, exp.dt, q_ref)
     counters = {"fwd": dlk.counters_dict(fwd), "bwd": dlk.counters_dict(bwd)}
     metrics["link_fwd"] = counters["fwd"]

@@ -255,3 +255,19 @@ def test_touched_arrays_are_mapped_float64(monkeypatch):
     monkeypatch.setattr(pages, "populate", lambda a, huge=False: False)  # no madvise
     a = pages.mapped((5000, 57))
     assert a.shape == (5000, 57) and not a.any()  # the fallback fills with zeros
+
+
+def test_operator_reference_beside_the_kernel_gives_the_same_metrics(monkeypatch):
+    from teleop_net import sim
+    exp = make_experiment("proposed", "slow_varying", "contact", 2.5, 1)
+    monkeypatch.setattr(sim, "THREAD_MIN_TICKS", 10 ** 9)
+    inline = run_experiment(exp).metrics
+    monkeypatch.setattr(sim, "THREAD_MIN_TICKS", 0)
+    assert run_experiment(exp).metrics == inline
+
+    def boom(*a):
+        raise RuntimeError("reference failed")
+
+    monkeypatch.setattr(sim, "operator_reference", boom)
+    with pytest.raises(RuntimeError, match="reference failed"):
+        run_experiment(exp)
