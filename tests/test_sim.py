@@ -258,12 +258,13 @@ def test_touched_arrays_are_mapped_float64(monkeypatch):
 
 
 def test_operator_reference_beside_the_kernel_gives_the_same_metrics(monkeypatch):
+    import json
     from teleop_net import sim
     exp = make_experiment("proposed", "slow_varying", "contact", 2.5, 1)
     monkeypatch.setattr(sim, "THREAD_MIN_TICKS", 10 ** 9)
-    inline = run_experiment(exp).metrics
+    inline = json.dumps(run_experiment(exp).metrics)  # NaN-aware, every float's repr
     monkeypatch.setattr(sim, "THREAD_MIN_TICKS", 0)
-    assert run_experiment(exp).metrics == inline
+    assert json.dumps(run_experiment(exp).metrics) == inline
 
     def boom(*a):
         raise RuntimeError("reference failed")
