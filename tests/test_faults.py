@@ -181,8 +181,10 @@ async def test_sigstop_half_a_second(tmp_path, role):
     assert silent and heard, s["events"]
     assert 0.3 <= heard[0]["t_s"] - silent[0]["t_s"] <= 0.5 + 4.0
     for w in watchers:
-        # safe in the middle of the expected window [stop + in flight + 0.1, stop + 0.5 + in flight]
-        ep = _episode_at(s, w, stop_t + arrive + 0.3)
+        # safe in the middle of the expected window [stop + in flight + 0.1, stop + 0.5]:
+        # the receiver holds what was sent before the stop until due, and once the stopped
+        # role resumes the backlog arrives at once (the part already due is consumed late)
+        ep = _episode_at(s, w, stop_t + arrive + 0.2)
         assert ep["reason"].startswith("no sample"), ep
         # detection: 100 ms after the last sample, exact on the recorded ticks ...
         lat = _watchdog_latency(recs[w], ep["t_enter_s"])
@@ -192,7 +194,7 @@ async def test_sigstop_half_a_second(tmp_path, role):
         assert stop_t - MARGIN_S <= ep["t_enter_s"] <= stop_t + arrive + 0.1 + MARGIN_S
         # resumed: after the stop ended, and samples flow again
         assert "t_exit_s" in ep
-        assert stop_t + 0.4 <= ep["t_exit_s"] <= stop_t + 0.5 + arrive + 1.0 + MARGIN_S
+        assert stop_t + 0.3 <= ep["t_exit_s"] <= stop_t + 0.5 + arrive + 1.0 + MARGIN_S
         k_in, k_out = int(ep["t_enter_s"] * 1000), int(ep["t_exit_s"] * 1000)
         assert recs[w]["safe"][k_in + 1:k_out].all() and recs[w]["safe"][k_out] == 0
         assert recs[w]["rx_seq"][-1] > recs[w]["rx_seq"][k_out] + 1000
