@@ -78,7 +78,7 @@ _P1 = _P0 + PAYLOAD_BYTES        # 118: the 0xce uint32 marker
 SAMPLE_BYTES = _P1 + 5           # 123
 _UINT32 = 0xCE
 _CRC = struct.Struct(">I")
-_SEQ = struct.Struct("<d")
+_F64 = struct.Struct("<d")   # one little-endian float64 of the packet row
 _ROW = struct.Struct(f"<{PK_WIDTH}d")
 _F8 = np.dtype("<f8")
 
@@ -207,31 +207,27 @@ def decode_sample(data: bytes, out_row: np.ndarray) -> int:
     return role
 
 
-def peek_seq(data: bytes) -> int:
-    """Sequence number of a sample packet without the CRC or full-row checks (the link)."""
+def _peek(data: bytes, col: int) -> float:
+    """Column ``col`` of a sample packet's row, without the CRC or full-row checks."""
     if (type(data) is bytes and len(data) == SAMPLE_BYTES and data[:3] == _HDR
             and data[4:6] == _BIN_HDR and data[_P1] == _UINT32):
-        seq = _SEQ.unpack_from(data, _P0 + 8 * PK_SEQ)[0]
-    else:
-        payload = _slow_sample(_as_bytes(data, MAX_PACKET_BYTES))[1]
-        seq = _SEQ.unpack_from(payload, 8 * PK_SEQ)[0]
+        return _F64.unpack_from(data, _P0 + 8 * col)[0]
+    payload = _slow_sample(_as_bytes(data, MAX_PACKET_BYTES))[1]
+    return _F64.unpack_from(payload, 8 * col)[0]
+
+
+def peek_seq(data: bytes) -> int:
+    """Sequence number of a sample packet without the CRC or full-row checks (the link)."""
+    seq = _peek(data, PK_SEQ)
     if not math.isfinite(seq) or seq != int(seq):
         raise DecodeError("shape", "seq is not an integer")
     return int(seq)
 
 
-_TSEND = struct.Struct("<d")
-
-
 def peek_tsend(data: bytes) -> float:
     """Send instant (``PK_TSEND`` [s], the sender's run time) of a sample packet without
     the CRC or full-row checks (the link plans the delay from it). Raises DecodeError."""
-    if (type(data) is bytes and len(data) == SAMPLE_BYTES and data[:3] == _HDR
-            and data[4:6] == _BIN_HDR and data[_P1] == _UINT32):
-        t = _TSEND.unpack_from(data, _P0 + 8 * PK_TSEND)[0]
-    else:
-        payload = _slow_sample(_as_bytes(data, MAX_PACKET_BYTES))[1]
-        t = _TSEND.unpack_from(payload, 8 * PK_TSEND)[0]
+    t = _peek(data, PK_TSEND)
     if not math.isfinite(t):
         raise DecodeError("nonfinite", "t_send is not finite")
     return t

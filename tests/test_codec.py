@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 
@@ -268,3 +269,42 @@ def test_ext_types_and_deep_nesting():
     _only_decode_error(b"\x81\xa1a" * 100 + b"\x00")
     _only_decode_error(struct.pack(">BI", 0xDD, 2**31))   # array32 claiming 2**31 items
     _only_decode_error(struct.pack(">BI", 0xC6, 2**31))   # bin32 claiming 2 GB
+
+
+# ---- ahead envelopes (link -> receiving node) ---------------------------------------------
+
+def test_ahead_envelope_round_trips_the_sample_bytes_and_due_instant():
+    import numpy as np
+    from teleop_net.kernels.layout import PK_SEQ, PK_TSEND, PK_WIDTH
+    row = np.arange(PK_WIDTH, dtype=float) * 0.5
+    row[PK_SEQ], row[PK_TSEND] = 42.0, 1.234
+    sample = codec.encode_sample(row, 0)
+    for due in (0.0, 1.434, 3.0e3, -0.5):
+        blob = codec.encode_ahead(sample, due)
+        t, data = codec.decode_ahead(blob)
+        assert t == due and data == sample            # bytes decoded equal bytes sent
+    assert codec.peek_seq(sample) == 42 and codec.peek_tsend(sample) == 1.234
+    # any valid msgpack encoding of the same array decodes alike
+    import msgpack
+    alt = msgpack.packb([codec.SCHEMA_VERSION, codec.KIND_AHEAD, 1.5, sample])
+    assert codec.decode_ahead(alt) == (1.5, sample)
+
+
+@pytest.mark.parametrize("blob", [
+    b"", b"\x94", b"\x94\x01\x04\xcb" + b"\x00" * 7, os.urandom(200),
+    codec.encode_ahead(b"x" * 10, float("nan")), codec.encode_ahead(b"x" * 10, float("inf")),
+    bytes([0x94, 0x01, 0x05, 0xCB]) + b"\x00" * 8 + b"\xc4\x01x",      # wrong kind
+    bytes([0x94, 0x09, 0x04, 0xCB]) + b"\x00" * 8 + b"\xc4\x01x",      # wrong version
+    b"\x93\x01\x04\xcb" + b"\x00" * 8, b"\xc4\x05hello", 12345, None, "str"])
+def test_hostile_ahead_envelopes_raise_only_decode_error(blob):
+    with pytest.raises(codec.DecodeError):
+        codec.decode_ahead(blob)
+
+
+def test_peek_tsend_rejects_a_non_finite_stamp():
+    import numpy as np
+    from teleop_net.kernels.layout import PK_TSEND, PK_WIDTH
+    row = np.zeros(PK_WIDTH)
+    row[PK_TSEND] = float("nan")
+    with pytest.raises(codec.DecodeError):
+        codec.peek_tsend(codec.encode_sample(row, 1))
