@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from .kernels.layout import REC_WIDTH
 from .pages import mapped
 
 CONTACT_THRESHOLD_NM = 0.005  # tau_e above this counts as "in contact" [N m]
@@ -131,6 +132,16 @@ def _p99_need(n: int) -> int:
     floor(v) and floor(v) + 1, v = (n - 1) 0.99)."""
     v = (n - 1) * np.true_divide(np.asanyarray(99), 100)
     return int(n - int(np.floor(v)))
+
+
+def load_kernels() -> None:
+    """Load (or compile) the jitted pass of :func:`compute_metrics` now, on empty input:
+    :func:`teleop_net.sim.run_experiment` does it beside the simulation kernel, so the
+    metrics do not pay for it after the run."""
+    from .kernels import stats as ks
+    e = np.empty((0, REC_WIDTH))
+    ks.rec_stats(e, e, np.empty((3, 0)), True, 1e-3, CONTACT_THRESHOLD_NM, *ks.make_stats(0))
+    ks.top_values(np.zeros(1), 1)
 
 
 def compute_metrics(rec_m: np.ndarray, rec_s: np.ndarray, delays: np.ndarray | None = None,

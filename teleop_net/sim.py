@@ -33,6 +33,7 @@ from .kernels.operator import (
 )
 from .kernels.side import SideParams, make_side_state, side_tick
 from .metrics import compute_metrics, operator_reference
+from .metrics import load_kernels as load_metrics_kernels
 from .pages import mapped
 from .profiles import Profile, load_profile, profile_arrays
 from .robots import make_plant_params
@@ -212,6 +213,12 @@ def _touched(shape) -> np.ndarray:
 THREAD_MIN_TICKS = 20_000  # runs this long compute the operator reference in a thread
 
 
+def _reference_and_metrics_kernels(scenario: int, n: int, dt: float) -> np.ndarray:
+    q_ref = operator_reference(scenario, n, dt)
+    load_metrics_kernels()
+    return q_ref
+
+
 def _in_thread(f, *args):
     """Start ``f(*args)`` in a thread; a function that waits for its result (or raises
     its exception)."""
@@ -268,8 +275,9 @@ def run_experiment(exp: Experiment) -> SimResult:
     cursor = np.zeros(2, dtype=np.int64)   # profile interval of the last look-up, per direction
     tx_hold = np.zeros((chunk, PK_WIDTH))  # the master's packets of a chunk, until pushed
     # the operator's reference depends on the scenario and the ticks only: numpy computes
-    # it on another core while the kernel runs (both release the GIL)
-    q_ref = _in_thread(operator_reference, SCENARIOS[exp.scenario], n, exp.dt) \
+    # it on another core while the kernel runs (both release the GIL), and the metrics'
+    # kernels load from the cache meanwhile
+    q_ref = _in_thread(_reference_and_metrics_kernels, SCENARIOS[exp.scenario], n, exp.dt) \
         if n >= THREAD_MIN_TICKS else operator_reference(SCENARIOS[exp.scenario], n, exp.dt)
     _lockstep(n, exp.dt, chunk, master.state, master.params, slave.state, slave.params, pt, pT1, pT2,
               fwd, bwd, nm_f, nm_b, rng_f, rng_b, plan_f, plan_b, float(PACKET_BYTES),
