@@ -18,14 +18,19 @@ Run from the repo root::
     of that tree too, in child processes of the same run (``PYTHONPATH=DIR``), interleaved
     with the current tree's repeats, for a side-by-side before/after on the same machine state;
 (f) end to end (issue 12), ``--e2e-duration`` simulated s (default 300) of the CLI's default
-    experiment: in one process, each run's kernel (``_lockstep``), set-up (the rest of
-    ``run_experiment`` before it), post-processing (``operator_reference`` +
-    ``compute_metrics`` + counters, and the JSON text as ``cli._print_json`` builds it),
-    post-processing as a fraction of the kernel; then ``teleop-net sim --duration D --json``
-    as a subprocess (warm cache), wall time, and ``--duration 0.001`` (start-up: imports,
-    cache load, profile) beside it; with ``--e2e-out``, ``--out DIR`` runs too (their write
-    time reported separately). ``--e2e-only`` runs just (f); with ``--baseline``, (f)'s
-    in-process part of that tree too (child process, interleaved).
+    experiment: in one process, each run's kernel (``_lockstep``), the recordings' page
+    mapping (``_touched``), the rest of the set-up, the post-processing on the critical
+    path (from the kernel's end: ``compute_metrics``, counters, and the JSON text as
+    ``cli._print_json`` builds it; ``operator_reference``, which may run in a thread beside
+    the kernel, is reported on its own) and its fraction of the kernel; then
+    ``teleop-net sim --duration D --json`` as a subprocess (warm JIT cache), wall time, and
+    ``--duration 0.001`` (start-up: imports, cache load, profile, exit) beside it, each with
+    the environment as it is and with Python's bytecode cached (``PYTHONPYCACHEPREFIX``:
+    matters where ``PYTHONDONTWRITEBYTECODE`` is set), plus the start-up's floor
+    (``python -c`` of nothing, ``import numpy``, ``import numba``, ``import
+    teleop_net.sim``); with ``--e2e-out``, ``--out DIR`` runs too (their write time reported
+    separately). ``--e2e-only`` runs just (f); with ``--baseline``, (f) of that tree too
+    (in-process part and CLI, interleaved).
 
 Times are wall clock (``perf_counter``); the thread's CPU time (``thread_time``, which
 excludes time the scheduler gave the core to another process) is reported alongside.
@@ -162,11 +167,13 @@ def timed(key, f):
         t = time.perf_counter()
         r = f(*a)
         T[key] = T.get(key, 0.0) + time.perf_counter() - t
+        T[key + "_end"] = time.perf_counter()
         return r
     return g
 sim._lockstep = timed("kernel", sim._lockstep)
-sim.operator_reference = timed("post", sim.operator_reference)
-sim.compute_metrics = timed("post", sim.compute_metrics)
+sim._touched = timed("map", sim._touched)
+sim.operator_reference = timed("ref", sim.operator_reference)
+sim.compute_metrics = timed("metrics", sim.compute_metrics)
 sim.run_experiment(sim.make_experiment("proposed", "slow_varying", "free", 0.01, 0))  # warm
 out = []
 for _ in range({repeats}):
@@ -178,9 +185,14 @@ for _ in range({repeats}):
     with contextlib.redirect_stdout(io.StringIO()):
         cli._print_json({{"config": {{}}, "metrics": res.metrics}})
     t2 = time.perf_counter()
-    post = T["post"] + (t2 - t1)
-    out.append({{"kernel_s": T["kernel"], "post_s": post, "json_s": t2 - t1,
-                "setup_s": (t1 - t0) - T["kernel"] - T["post"], "total_s": t2 - t0}})
+    # post-processing on the critical path: from the kernel's end to the JSON text (the
+    # operator reference may have run beside the kernel, in a thread)
+    post = (t1 - T["kernel_end"]) + (t2 - t1)
+    out.append({{"kernel_s": T["kernel"], "post_s": post, "json_s": t2 - t1, "map_s": T["map"],
+                "metrics_s": T["metrics"], "ref_s": T["ref"],
+                "ref_overlapped": T["ref_end"] < T["kernel_end"],
+                "setup_s": (T["kernel_end"] - t0) - T["kernel"] - T["map"],
+                "total_s": t2 - t0}})
     del res
 print("CHILD_JSON " + json.dumps(out))
 """
@@ -200,51 +212,94 @@ def time_post_child(duration: float, repeats: int, tree: str | None) -> list:
     return json.loads([x for x in out.splitlines() if x.startswith("CHILD_JSON ")][-1].split(" ", 1)[1])
 
 
-def time_cli(duration: float, out_dir: str | None = None, tree: str | None = None) -> float:
-    """(f): wall time of ``teleop-net sim --duration D --json`` [--out DIR] as a subprocess
-    (``python -m teleop_net.cli``, what the console script runs), of ``tree`` or this one."""
-    cmd = [sys.executable, "-m", "teleop_net.cli", "sim", "--duration", f"{duration:g}", "--json"]
-    if out_dir:
-        cmd += ["--out", out_dir]
+def _env(tree: str | None = None, pyc: str | None = None) -> dict:
     env = dict(os.environ)
     env.pop("NUMBA_DISABLE_JIT", None)
     if tree:
         env["PYTHONPATH"] = tree
+    if pyc:  # bytecode cached (a normal install): written once under this prefix, then read
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = pyc
+    return env
+
+
+def time_cli(duration: float, out_dir: str | None = None, tree: str | None = None,
+             pyc: str | None = None) -> float:
+    """(f): wall time of ``teleop-net sim --duration D --json`` [--out DIR] as a subprocess
+    (``python -m teleop_net.cli``, what the console script runs), of ``tree`` or this one;
+    ``pyc``: with Python's bytecode cached under that prefix (else the environment as it
+    is: with PYTHONDONTWRITEBYTECODE=1 and no __pycache__, every start compiles the
+    package's sources)."""
+    cmd = [sys.executable, "-m", "teleop_net.cli", "sim", "--duration", f"{duration:g}", "--json"]
+    if out_dir:
+        cmd += ["--out", out_dir]
     t0 = time.perf_counter()
-    subprocess.run(cmd, cwd=tree or HERE, env=env, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(cmd, cwd=tree or HERE, env=_env(tree, pyc), check=True,
+                   stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+# the start-up's floor: a bare interpreter, numpy, numba, the simulator's modules
+_FLOOR = (("python", "pass"), ("import numpy", "import numpy"),
+          ("import numba", "import numba"), ("import teleop_net.sim", "import teleop_net.sim"))
+
+
+def time_floor(code: str, pyc: str | None = None) -> float:
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], cwd=HERE, env=_env(None, pyc), check=True)
     return time.perf_counter() - t0
 
 
 def end_to_end(duration: float, repeats: int, with_out: bool, baseline: str | None) -> dict:
     """(f): the in-process breakdown and the CLI wall times, interleaved, medians."""
     trees = [("after", None)] + ([("before", baseline)] if baseline else [])
+    pyc = tempfile.mkdtemp(prefix="tn-bench-pyc-")
     for _, tree in trees:
         time_cli(0.001, tree=tree)  # the caches warm (a compile, if cold, is not timed)
+        time_cli(0.001, tree=tree, pyc=pyc)  # bytecode written
     post = {k: [] for k, _ in trees}
-    cli_runs = {"sim": [], "start": [], "out": [], "sim_before": []}
+    cli_runs = {"sim": [], "start": [], "out": [], "sim_before": [], "sim_pyc": [],
+                "start_pyc": [], "sim_before_pyc": []}
+    floor = {label: [] for label, _ in _FLOOR}
+    floor_pyc = {label: [] for label, _ in _FLOOR}
     for _ in range(repeats):
         for k, tree in trees:
             post[k] += time_post_child(duration, 1, tree)
         cli_runs["sim"].append(time_cli(duration))
+        cli_runs["sim_pyc"].append(time_cli(duration, pyc=pyc))
         if baseline:
             cli_runs["sim_before"].append(time_cli(duration, tree=baseline))
+            cli_runs["sim_before_pyc"].append(time_cli(duration, tree=baseline, pyc=pyc))
         cli_runs["start"].append(time_cli(0.001))
+        cli_runs["start_pyc"].append(time_cli(0.001, pyc=pyc))
+        for label, code in _FLOOR:
+            floor[label].append(time_floor(code))
+            floor_pyc[label].append(time_floor(code, pyc))
         if with_out:
             with tempfile.TemporaryDirectory(prefix="tn-bench-out-") as d:
                 cli_runs["out"].append(time_cli(duration, os.path.join(d, "run")))
     med = statistics.median
-    res = {"duration_s": duration, "repeats": repeats, "in_process": {}}
+    res = {"duration_s": duration, "repeats": repeats, "in_process": {},
+           "pythondontwritebytecode": os.environ.get("PYTHONDONTWRITEBYTECODE")}
     for k, runs in post.items():
         r = {f: med([x[f] for x in runs]) for f in runs[0]}
         r["post_over_kernel"] = med([x["post_s"] / x["kernel_s"] for x in runs])
         r["kernel_x_real_time"] = duration / r["kernel_s"]
         res["in_process"][k] = r
-    res["cli_s"] = med(cli_runs["sim"])
-    res["cli_min_s"] = min(cli_runs["sim"])
+    for key, runs in cli_runs.items():
+        if runs:
+            res[f"cli_{key}_s"] = med(runs)
+            res[f"cli_{key}_min_s"] = min(runs)
+            res[f"cli_{key}_all_s"] = runs
+    res["floor_s"] = {k: med(v) for k, v in floor.items()}
+    res["floor_pyc_s"] = {k: med(v) for k, v in floor_pyc.items()}
+    # compatibility with the earlier keys
+    res["cli_s"] = res["cli_sim_s"]
+    res["cli_min_s"] = res["cli_sim_min_s"]
     res["cli_x_real_time"] = duration / res["cli_s"]
-    res["startup_s"] = med(cli_runs["start"])
+    res["startup_s"] = res["cli_start_s"]
     if cli_runs["sim_before"]:
-        res["cli_before_s"] = med(cli_runs["sim_before"])
+        res["cli_before_s"] = res["cli_sim_before_s"]
         res["cli_before_x_real_time"] = duration / res["cli_before_s"]
     if cli_runs["out"]:
         res["cli_out_s"] = med(cli_runs["out"])
@@ -258,18 +313,39 @@ def print_end_to_end(e: dict) -> None:
           f"medians of {e['repeats']}, interleaved:\n")
     print("| in one process | " + " | ".join(e["in_process"]) + " |")
     print("|---|" + "---|" * len(e["in_process"]))
-    for key, label in (("kernel_s", "kernel (`_lockstep`) [s]"), ("setup_s", "set-up [s]"),
-                       ("post_s", "post-processing (reference, metrics, JSON) [s]"),
-                       ("json_s", "of which JSON [s]"), ("total_s", "total [s]"),
+    for key, label in (("kernel_s", "kernel (`_lockstep`) [s]"),
+                       ("map_s", "recordings' pages mapped (`_touched`) [s]"),
+                       ("setup_s", "rest of the set-up (before the kernel ends) [s]"),
+                       ("post_s", "post-processing after the kernel (metrics, JSON) [s]"),
+                       ("metrics_s", "of which `compute_metrics` [s]"),
+                       ("json_s", "of which JSON [s]"),
+                       ("ref_s", "`operator_reference` (in a thread beside the kernel: after) [s]"),
+                       ("total_s", "total [s]"),
                        ("post_over_kernel", "post-processing / kernel"),
                        ("kernel_x_real_time", "kernel x real time")):
         print(f"| {label} | " + " | ".join(f"{r[key]:.3f}" if key != "kernel_x_real_time"
                                           else f"{r[key]:.0f}x" for r in e["in_process"].values()) + " |")
-    print(f"\nCLI subprocess (warm cache): {e['cli_s']:.2f} s (min {e['cli_min_s']:.2f}) = "
-          f"**{e['cli_x_real_time']:.0f}x** real time; `--duration 0.001` (start-up) {e['startup_s']:.2f} s"
-          + (f"; with `--out`: {e['cli_out_s']:.2f} s (write {e['out_write_s']:.2f} s)" if "cli_out_s" in e else "")
-          + (f"; before (--baseline): {e['cli_before_s']:.2f} s = {e['cli_before_x_real_time']:.0f}x"
-             if "cli_before_s" in e else "") + ".")
+    cols = [("this tree", "", "_pyc")] + ([("--baseline", "_before", "_before_pyc")]
+                                          if "cli_sim_before_s" in e else [])
+    print(f"\n| CLI subprocess, warm JIT cache, wall [s] | "
+          + " | ".join(f"{c} (env as is) | {c} (bytecode cached)" for c, _, _ in cols) + " |")
+    print("|---|" + "---|---|" * len(cols))
+    for label, key in (("`sim --duration %g --json`" % d, "sim"),):
+        cells = []
+        for _, a, b in cols:
+            for suf in (a, b):
+                v = e[f"cli_{key}{suf}_s"]
+                cells.append(f"{v:.3f} ({d / v:.0f}x; min {e[f'cli_{key}{suf}_min_s']:.3f})")
+        print(f"| {label} | " + " | ".join(cells) + " |")
+    print("| `sim --duration 0.001 --json` (start-up) | "
+          f"{e['cli_start_s']:.3f} | {e['cli_start_pyc_s']:.3f} |" + (" | |" if len(cols) > 1 else ""))
+    for label in e["floor_s"]:
+        print(f"| `python -c \"{label}\"` | {e['floor_s'][label]:.3f} | "
+              f"{e['floor_pyc_s'][label]:.3f} |" + (" | |" if len(cols) > 1 else ""))
+    if "cli_out_s" in e:
+        print(f"| with `--out DIR` (write time) | {e['cli_out_s']:.3f} ({e['out_write_s']:.3f}) | |"
+              + (" | |" if len(cols) > 1 else ""))
+    print(f"\n(PYTHONDONTWRITEBYTECODE={e['pythondontwritebytecode']!r} in the environment.)")
 
 
 def main(argv=None) -> dict:
