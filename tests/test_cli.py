@@ -82,3 +82,13 @@ def test_sim_json_is_one_strict_object():
     assert r.stdout.count("\n") == 1
     assert obj["metrics"]["ticks"] == 500
     assert obj["metrics"]["contact_force_ratio"] is None
+
+
+def test_tn_test_with_a_filter_that_matches_nothing_fails():
+    """`./tn test -k typo` must not look like a pass: pytest's exit 5 passes through."""
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run([str(root / "tn"), "test", "-k", "zzz_no_such_test_zzz", "tests/test_codec.py"],
+                       capture_output=True, text=True, cwd=root, timeout=600)
+    assert r.returncode == 5, (r.returncode, r.stdout, r.stderr)
+    assert "tn: no tests collected" in r.stderr
