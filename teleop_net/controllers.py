@@ -180,8 +180,3 @@ def _check(spec, vals, where):
     if vals["n_sub"] != int(vals["n_sub"]):
         raise InputError(where, "n_sub", "must be an integer")
 
-
-def describe_parameters(name: str) -> list[tuple[str, float, str]]:
-    """(name, default, description) of every parameter of a controller, for --help text."""
-    _, table, extra = REGISTRY[name]
-    return [(k, extra.get(k, d), doc) for k, (_, d, doc) in table.items()]

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -574,11 +574,6 @@ def netem_from_mapping(d: dict, where: str = "netem table") -> NetemSpec:
 def with_seed(spec: NetemSpec, seed: int) -> NetemSpec:
     """``spec`` with its seed set (a CLI ``--seed`` override)."""
     return replace(spec, seed=int(seed))
-
-
-def spec_fields() -> list[str]:
-    """Field names of :class:`NetemSpec` (for docs and config validation)."""
-    return [f.name for f in fields(NetemSpec)]
 
 
 _CANON = _canon()

@@ -571,38 +571,6 @@ def saturate_torque(tau, pp, out):
     return n
 
 
-@njit(_nrt=False)
-def solve_spd3(A, b, x_out):
-    """Solve A x = b for a symmetric positive definite 3x3 A by Cholesky (no allocation).
-
-    Parameters
-    ----------
-    A : ndarray, shape (9,)
-        Row-major SPD matrix (only the lower triangle is read).
-    b : ndarray, shape (3,)
-        Right-hand side.
-    x_out : ndarray, shape (3,)
-        Receives the solution (may alias ``b``).
-    """
-    l00 = np.sqrt(A[0])
-    l10 = A[3] / l00
-    l20 = A[6] / l00
-    l11 = np.sqrt(A[4] - l10 * l10)
-    l21 = (A[7] - l20 * l10) / l11
-    l22 = np.sqrt(A[8] - l20 * l20 - l21 * l21)
-    # forward: L y = b
-    y0 = b[0] / l00
-    y1 = (b[1] - l10 * y0) / l11
-    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
-    # backward: L^T x = y
-    x2 = y2 / l22
-    x1 = (y1 - l21 * x2) / l11
-    x0 = (y0 - l10 * x1 - l20 * x2) / l00
-    x_out[0] = x0
-    x_out[1] = x1
-    x_out[2] = x2
-
-
 # The operator/environment module imports the model kernels above for its force observer;
 # it is imported here, after them, so either module can be imported first.
 from teleop_net.kernels.operator import (  # noqa: E402
