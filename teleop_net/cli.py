@@ -51,10 +51,12 @@ def _add_experiment_flags(p):
 
 
 def _duration(s: str) -> float:
+    from .limits import check_duration
     try:
-        return float(s)
+        d = float(s)
     except ValueError:
         raise InputError("--duration", s, "is not a number of seconds") from None
+    return check_duration(d, "--duration", s)
 
 
 def _netem(spec):
@@ -95,7 +97,8 @@ def cmd_paper(args) -> int:
     from rich.console import Console
     err = Console(stderr=True)
     # the shipped sweep spec teleop_net/data/paper_sweep.toml, on the sweep machinery
-    rows = run_paper(_duration(args.duration), args.seed, workers=args.workers,
+    from .limits import check_seed
+    rows = run_paper(_duration(args.duration), check_seed(args.seed, "--seed"), workers=args.workers,
                      scheduler=args.scheduler, out=args.out, show_progress=True)
     md = markdown_table(rows)
     if args.out:

@@ -275,6 +275,22 @@ class _V:
                             f"{', chunks separated by /' if slashes else ''}; no * $ ? #)")
         return v
 
+    def run_id(self, what, v):
+        self.chunk(what, v)
+        if set(v) == {"."}:
+            self.fail(what, f"{v!r} is not a run name (the run folder would be the runs folder "
+                            "or its parent)")
+        return v
+
+    def parsed(self, what, v, parse):
+        """``v`` (a string) if ``parse(v)`` accepts it; its InputError, under ``what``."""
+        self.str_(what, v)
+        try:
+            parse(v)
+        except InputError as err:
+            self.fail(what, str(err))
+        return v
+
     def table(self, what, v):
         if not isinstance(v, dict):
             self.fail(what, f"expected a table, got {_tname(v)}")
@@ -293,6 +309,36 @@ class _V:
         except RuntimeError:  # "~nosuchuser/..."
             self.fail(what, f"{v!r}: cannot expand '~' (no such user or no home folder)")
         return str(p if p.is_absolute() else (base / p))
+
+
+# the experiment's and the link's specs, checked when the site loads (the parsers the roles
+# use; imported when needed: they bring numpy and the kernels' modules)
+SCENARIOS = ("free", "contact")    # teleop_net.sim.SCENARIOS
+ORDERS = ("fifo", "reorder")       # teleop_net.netem.ORDERS
+
+
+def _parse_controller(s: str) -> None:
+    from .controllers import parse_controller
+    parse_controller(s, where=repr(s))
+
+
+def _load_profile(s: str) -> None:
+    from .profiles import load_profile
+    load_profile(s)
+
+
+def _parse_netem(s: str) -> None:
+    from .netem import parse_netem
+    parse_netem(s, where="netem")
+
+
+def _duration(v: "_V", what: str, val: Any) -> float:
+    from .limits import check_duration
+    d = v.float_(what, val, positive=True)
+    try:
+        return check_duration(d, what)
+    except InputError as err:
+        v.fail(what, err.why)
 
 
 def _tname(v: Any) -> str:
@@ -404,7 +450,7 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
     base = (base or Path(".")).resolve()
     top = _fields(v, "", d, {
         "name": v.str_,
-        "run_id": v.chunk,
+        "run_id": v.run_id,
         "key_prefix": lambda w, x: v.chunk(w, x, slashes=True),
         "record_dir": v.str_,
         "zenoh": lambda w, x: ZenohConf(**_fields(v, w, x, {
@@ -425,12 +471,15 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
         "acl": lambda w, x: AclConf(**_fields(v, w, x, {
             "enabled": v.bool_, "policy_file": lambda w2, y: v.path(w2, y, base)})),
         "experiment": lambda w, x: ExperimentConf(**_fields(v, w, x, {
-            "controller": v.str_, "profile": v.str_, "scenario": v.str_,
-            "duration_s": lambda w2, y: v.float_(w2, y, positive=True),
+            "controller": lambda w2, y: v.parsed(w2, y, _parse_controller),
+            "profile": lambda w2, y: v.parsed(w2, y, _load_profile),
+            "scenario": lambda w2, y: v.choice(w2, y, SCENARIOS),
+            "duration_s": lambda w2, y: _duration(v, w2, y),
             "seed": lambda w2, y: v.int_(w2, y, 0, 2**63 - 1)})),
         "link": lambda w, x: LinkConf(**_fields(v, w, x, {
-            "netem": lambda w2, y: v.str_(w2, y, empty=True).strip() or None,
-            "order": v.str_})),
+            "netem": lambda w2, y: (v.parsed(w2, y.strip(), _parse_netem) if v.str_(w2, y, empty=True).strip()
+                                    else None),
+            "order": lambda w2, y: v.choice(w2, y, ORDERS)})),
         "realtime": lambda w, x: RealtimeConf(**_fields(v, w, x, {
             "sched_fifo": v.bool_,
             "spin_us": lambda w2, y: v.int_(w2, y, 0, 999),

@@ -111,7 +111,9 @@ def parse_controller(spec: str, where: str = "--controller") -> ControllerSpec:
         if k not in table:
             raise InputError(where, k, f"unknown parameter of {name} (known: {', '.join(table)})")
         overrides.append((k, _value(k, v, where)))
-    return ControllerSpec(name, tuple(overrides))
+    out = ControllerSpec(name, tuple(overrides))
+    _check(out, controller_values(out), where)   # at the edge, before anything runs
+    return out
 
 
 def _value(k: str, v: str, where: str) -> float:
@@ -125,7 +127,16 @@ def _value(k: str, v: str, where: str) -> float:
         raise InputError(where, k, f"{v!r} is not a number") from None
     if math.isnan(x):
         raise InputError(where, k, "NaN is not a value")
+    if math.isinf(x) and (k not in _MAY_BE_INF or x < 0):
+        raise InputError(where, k, f"must be finite (got {v}; only {', '.join(_MAY_BE_INF)} may be +inf)")
     return x
+
+
+# parameters whose inf means "no limit"; every other parameter is a finite physical quantity
+_MAY_BE_INF = ("gain_cap", "ppc_gmax")
+# the plant integrator's substeps per 1 ms tick: at most 1000 (1 us RK4 substeps; the
+# real-time loop has 1 ms of wall time for a whole tick, and 1e9 made a run hang)
+N_SUB_MAX = 1000
 
 
 def controller_values(spec: ControllerSpec) -> dict:
@@ -177,6 +188,6 @@ def _check(spec, vals, where):
         raise InputError(where, "Ainf", "must not exceed A0")
     if "x_clip" in vals and not 0 < vals["x_clip"] < 0.5:
         raise InputError(where, "x_clip", "must be in (0, 0.5)")
-    if vals["n_sub"] != int(vals["n_sub"]):
-        raise InputError(where, "n_sub", "must be an integer")
+    if vals["n_sub"] != int(vals["n_sub"]) or not 1 <= vals["n_sub"] <= N_SUB_MAX:
+        raise InputError(where, "n_sub", f"must be an integer in 1..{N_SUB_MAX} (got {vals['n_sub']:g})")
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from teleop_net.errors import InputError
 from teleop_net.kernels import delayline as _dl
+from teleop_net.limits import MAX_NETEM_TIME_S as MAX_TIME_S
 
 DISTRIBUTIONS = _dl.DIST_NAMES
 ORDERS = _dl.ORDER_NAMES
@@ -291,7 +292,11 @@ def parse_time(tok: str, where: str = "netem spec", what: str | None = None) -> 
         raise InputError(where, what, f"unknown time unit {unit!r} (expected ns, us, ms, s)")
     if x < 0 or not math.isfinite(x):
         raise InputError(where, what, "a time must be finite and >= 0")
-    return x / _TIME_UNITS[unit]
+    t = x / _TIME_UNITS[unit]
+    if t > MAX_TIME_S:
+        raise InputError(where, what, f"a time must be at most {MAX_TIME_S:g} s (1 h: a delay line "
+                                      "holds every packet sent during its delay; limits.MAX_NETEM_TIME_S)")
+    return t
 
 
 def parse_percent(tok: str, where: str = "netem spec", what: str | None = None) -> float:

@@ -20,9 +20,14 @@ def _site(args):
            "scenario": getattr(args, "scenario", None), "seed": getattr(args, "seed", None)}
     if getattr(args, "duration", None) is not None:
         try:
-            exp["duration_s"] = float(args.duration)
+            d = float(args.duration)
         except ValueError:
             raise InputError("--duration", str(args.duration), "is not a number of seconds") from None
+        from .limits import check_duration
+        exp["duration_s"] = check_duration(d, "--duration", str(args.duration))
+    if getattr(args, "seed", None) is not None:
+        from .limits import check_seed
+        check_seed(args.seed, "--seed")
     exp = {k: v for k, v in exp.items() if v is not None}
     netem = getattr(args, "netem", None)
     return config.with_overrides(site, run_id=getattr(args, "run_id", None), experiment=exp,
@@ -33,6 +38,21 @@ def _experiment(site):
     from .sim import make_experiment
     e = site.experiment
     return make_experiment(e.controller, e.profile, e.scenario, e.duration_s, e.seed)
+
+
+def link_netem(site):
+    """The link's :class:`~teleop_net.netem.NetemSpec` (None: pure profile replay): the
+    site's ``[link] netem`` with its ``[link] order``; an ``order`` word in the netem string
+    itself wins."""
+    from dataclasses import replace
+    from .netem import NetemSpec, parse_netem
+    text = site.link.netem
+    netem = parse_netem(text, where="--netem / [link] netem") if text else None
+    if text and "order" in text.lower().split():
+        return netem
+    if site.link.order == "fifo":
+        return netem
+    return replace(netem if netem is not None else NetemSpec(), order=site.link.order)
 
 
 def _out_dir(args, site) -> Path:
@@ -55,10 +75,9 @@ def cmd_role(args) -> int:
 
 def cmd_link(args) -> int:
     from .link import LinkOptions, run_link
-    from .netem import parse_netem
     from .profiles import profile_from_spec
     site = _site(args)
-    netem = parse_netem(site.link.netem, where="--netem / [link] netem") if site.link.netem else None
+    netem = link_netem(site)
     prof = profile_from_spec(netem.profile if netem and netem.profile else site.experiment.profile)
     seed = netem.seed if netem and netem.seed is not None else site.experiment.seed
     opts = LinkOptions(out_dir=_out_dir(args, site), duration_s=site.experiment.duration_s,
@@ -88,9 +107,11 @@ def cmd_run(args) -> int:
     if args.duration is None:
         args.duration = "20"
     try:
-        float(args.duration)
+        d = float(args.duration)
     except ValueError:
         raise InputError("--duration", args.duration, "is not a number of seconds") from None
+    from .limits import check_duration
+    check_duration(d, "--duration", args.duration)
     args.dash = not args.no_dash and not args.json and sys.stdout.isatty()
     summary = run_local(args)
     if args.json:

@@ -32,13 +32,13 @@ from .kernels.operator import (
     make_force_observer_state, make_human_params, make_wall_params,
 )
 from .kernels.side import SideParams, make_side_state, side_tick
+from .limits import DT, check_duration, check_seed  # DT: the seed's 1 kHz control loop
 from .metrics import compute_metrics, operator_reference
 from .metrics import load_kernels as load_metrics_kernels
 from .pages import mapped
 from .profiles import Profile, load_profile, profile_arrays
 from .robots import make_plant_params
 
-DT = 1e-3  # s: the seed's 1 kHz control loop
 SCENARIOS = {"free": SCENARIO_FREE, "contact": SCENARIO_CONTACT}
 PACKET_BYTES = 8 * PK_WIDTH + 16  # wire size used for netem 'rate' in the simulator
 RELEASE_EPS = 1e-9  # s: a packet due at t is delivered at the tick at t (float round-off)
@@ -69,9 +69,9 @@ def make_experiment(controller: str = "proposed", profile: str = "slow_varying",
     prof = load_profile(profile) if not isinstance(profile, Profile) else profile
     if scenario not in SCENARIOS:
         raise InputError("--scenario", scenario, "must be free or contact")
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise InputError("--duration", str(duration), "must be a positive number of seconds")
-    return Experiment(spec, prof, scenario, float(duration), int(seed), DT, netem)
+    duration = check_duration(duration, "--duration")
+    seed = check_seed(seed, "--seed")
+    return Experiment(spec, prof, scenario, duration, seed, DT, netem)
 
 
 @dataclass

@@ -49,6 +49,54 @@ def test_non_positive_duration(d):
     assert_one_line_error(tn("sim", "--duration", d), "--duration")
 
 
+@pytest.mark.parametrize("args,needles", [
+    (["--netem", "delay 1e308s"], ["--netem", "1e308s", "at most 3600 s"]),
+    (["--netem", "delay 10ms 1e308s"], ["--netem", "1e308s", "at most 3600 s"]),
+    (["--controller", "proposed,n_sub=inf"], ["--controller", "n_sub", "finite"]),
+    (["--controller", "proposed,n_sub=1e9"], ["--controller", "n_sub", "1..1000"]),
+    (["--controller", "proposed,n_sub=0"], ["--controller", "n_sub"]),
+    (["--controller", "proposed,b=inf"], ["--controller", "b:", "finite"]),
+    (["--controller", "wave,b=-inf"], ["--controller", "b:", "finite"]),
+    (["--duration", "1e9"], ["--duration", "ticks", "memory"]),
+    (["--duration", "1e-9"], ["--duration", "one control period"]),
+    (["--duration", "inf"], ["--duration"]),
+    (["--seed", "-1"], ["--seed", "-1", "0..9223372036854775807"]),
+    (["--seed", str(2**63)], ["--seed", str(2**63), "0..9223372036854775807"]),
+])
+def test_out_of_bounds_sim_input(args, needles):
+    """Each gave a traceback, a hang, a MemoryError, NaN metrics or a silent seed 0."""
+    d = [] if "--duration" in args else ["--duration", "0.1"]
+    assert_one_line_error(tn("sim", *args, *d, timeout=120), *needles)
+
+
+def test_out_of_bounds_run_input(tmp_path):
+    """run and the roles check the same bounds, before anything starts."""
+    assert_one_line_error(tn("run", "--no-dash", "--seed", "-1", "--runs-dir", str(tmp_path)), "--seed")
+    assert_one_line_error(tn("run", "--no-dash", "--duration", "1e9", "--runs-dir", str(tmp_path)),
+                          "--duration", "memory")
+    assert_one_line_error(tn("run", "--no-dash", "--run-id", "..", "--runs-dir", str(tmp_path)),
+                          "run_id", "not a run name")
+    assert_one_line_error(tn("master", "--seed", str(2**63)), "--seed")
+    assert not any(tmp_path.iterdir())
+
+
+def test_site_specs_checked_at_load(tmp_path):
+    """A site's controller, scenario, profile and netem fail when the site loads: in any
+    command that loads it (here dash, which runs no experiment), naming file and field."""
+    site = tmp_path / "s.toml"
+    for body, needles in [
+        ('[experiment]\ncontroller = "proposed,b=inf"', ["experiment.controller", "finite"]),
+        ('[experiment]\nscenario = "moon"', ["experiment.scenario"]),
+        ('[experiment]\nprofile = "no_such_profile"', ["experiment.profile"]),
+        ('[link]\nnetem = "delay 1e308s"', ["link.netem", "at most"]),
+        ('[link]\norder = "random"', ["link.order", "fifo, reorder"]),
+        ('run_id = ".."', ["run_id"]),
+    ]:
+        site.write_text(f'name = "x"\n{body}\n')
+        assert_one_line_error(tn("dash", "--site", str(site), "--until-telemetry", "0.1"),
+                              "s.toml", *needles)
+
+
 def test_bad_netem_string():
     assert_one_line_error(tn("sim", "--netem", "delay 10 parsecs", "--duration", "0.1"), "--netem")
 

@@ -107,6 +107,20 @@ def err(text, tmp_path, name="site.toml"):
     ('run_id = "r"', "name", "missing"),
     ('name = "x"\nzenoh = 3', "zenoh", "table"),
     ('name = "x"\n[zenoh.raw]\nt = 1979-05-27', "zenoh.raw", "JSON"),
+    # the experiment and link specs are checked when the site loads, not when a role starts
+    ('name = "x"\nrun_id = ".."', "run_id", "not a run name"),
+    ('name = "x"\nrun_id = "."', "run_id", "not a run name"),
+    ('name = "x"\n[experiment]\ncontroller = "nope"', "experiment.controller", "unknown controller"),
+    ('name = "x"\n[experiment]\ncontroller = "proposed,b=inf"', "experiment.controller", "finite"),
+    ('name = "x"\n[experiment]\ncontroller = "proposed,n_sub=1e9"', "experiment.controller", "1..1000"),
+    ('name = "x"\n[experiment]\nscenario = "moon"', "experiment.scenario", "not one of free, contact"),
+    ('name = "x"\n[experiment]\nprofile = "no_such_profile"', "experiment.profile", "not a shipped"),
+    ('name = "x"\n[experiment]\nduration_s = 1e9', "experiment.duration_s", "at most"),
+    ('name = "x"\n[experiment]\nduration_s = 1e-9', "experiment.duration_s", "one control period"),
+    ('name = "x"\n[experiment]\nseed = 9223372036854775808', "experiment.seed", "outside"),
+    ('name = "x"\n[link]\nnetem = "delay 10 parsecs"', "link.netem", "parsecs"),
+    ('name = "x"\n[link]\nnetem = "delay 1e308s"', "link.netem", "at most 3600 s"),
+    ('name = "x"\n[link]\norder = "random"', "link.order", "not one of fifo, reorder"),
 ])
 def test_errors_name_file_and_field(tmp_path, text, field, why):
     e, path = err(text, tmp_path)
@@ -178,3 +192,32 @@ def test_with_overrides():
     assert ei.value.where == "command line" and ei.value.what == "experiment.duration_s"
     with pytest.raises(InputError):
         with_overrides(site, bogus=1)
+
+
+def test_site_order_sets_the_links_delivery_order():
+    """[link] order reaches the NM_ORDER of the params the link makes (netem.to_params());
+    an order word in the netem string itself wins."""
+    from teleop_net.kernels import delayline as dlk
+    from teleop_net.runtime_cli import link_netem
+
+    def order_of(text):
+        netem = link_netem(parse_site(text))
+        nm = dlk.make_netem_params() if netem is None else netem.to_params()
+        return int(nm[dlk.NM_ORDER])
+
+    assert order_of('name = "x"\n[link]\norder = "fifo"') == dlk.ORDER_FIFO
+    assert link_netem(parse_site('name = "x"\n[link]\norder = "fifo"')) is None
+    assert order_of('name = "x"\n[link]\norder = "reorder"') == dlk.ORDER_REORDER
+    assert order_of('name = "x"\n[link]\nnetem = "delay 5ms 1ms"\norder = "reorder"') == dlk.ORDER_REORDER
+    assert order_of('name = "x"\n[link]\nnetem = "delay 5ms 1ms"\norder = "fifo"') == dlk.ORDER_FIFO
+    assert order_of('name = "x"\n[link]\nnetem = "delay 5ms order fifo"\norder = "reorder"') == dlk.ORDER_FIFO
+    assert order_of('name = "x"\n[link]\nnetem = "delay 5ms order reorder"') == dlk.ORDER_REORDER
+    # the other netem fields are kept
+    n = link_netem(parse_site('name = "x"\n[link]\nnetem = "delay 5ms loss 1%"\norder = "reorder"'))
+    assert n.delay_s == 0.005 and n.loss_p == 0.01 and n.order == "reorder"
+
+
+def test_site_choices_match_the_parsers():
+    from teleop_net import config, netem, sim
+    assert config.ORDERS == netem.ORDERS
+    assert config.SCENARIOS == tuple(sim.SCENARIOS)

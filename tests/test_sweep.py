@@ -214,7 +214,7 @@ def test_csv_format_holds_the_same_values(tmp_path, capsys):
 
 
 def test_a_failing_experiment_is_a_row_and_the_sweep_goes_on(tmp_path, capsys):
-    # 1e9 s of recordings cannot be allocated: run_experiment raises on the worker
+    # 1e9 s of recordings would not fit in memory: make_experiment refuses it on the worker
     p = _spec(tmp_path, "duration = [1, 1e9, 1.5]\n")
     code, o, _ = _run(["sweep", str(p), "--workers", "0", "--out", str(tmp_path / "o"),
                        "--json"], tmp_path, capsys)
@@ -222,7 +222,8 @@ def test_a_failing_experiment_is_a_row_and_the_sweep_goes_on(tmp_path, capsys):
     assert code == 0 and d["failed"] == 1 and d["ran"] == 3
     rows = sw.read_table(tmp_path / "o" / "results.parquet")
     assert [r["error"] is None for r in rows] == [True, False, True]
-    assert rows[1]["error"].startswith("MemoryError") and "\n" not in rows[1]["error"]
+    assert rows[1]["error"].startswith("InputError: --duration") and "\n" not in rows[1]["error"]
+    assert "ticks" in rows[1]["error"] and "memory" in rows[1]["error"]
     assert rows[1]["e_ps_rms_rad.1"] is None and rows[2]["e_ps_rms_rad.1"] > 0
     # a restart keeps the failed row; --retry-failed runs it again
     code, o, _ = _run(["sweep", str(p), "--workers", "0", "--out", str(tmp_path / "o"),
@@ -395,7 +396,7 @@ def test_cluster_failing_experiment_is_reported_in_its_row(cluster, tmp_path):
     assert json.loads(r.stdout)["failed"] == 2
     rows = sw.read_table(tmp_path / "o" / "results.parquet")
     assert [row["duration_s"] for row in rows if row["error"]] == [1e9, 1e9]
-    assert all(row["error"].startswith("MemoryError") for row in rows if row["error"])
+    assert all(row["error"].startswith("InputError: --duration") for row in rows if row["error"])
     assert all(row["worker"] in cluster.info() for row in rows)
     _assert_rows_equal_direct([row for row in rows if not row["error"]])
 
