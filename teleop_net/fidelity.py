@@ -5,6 +5,7 @@ A run is *faithful* when, for each side (master, slave):
 
 * its 1 kHz loop missed at most ``max_miss_frac`` of its deadlines (a tick started more
   than one period late) and its tick lateness p99 is at most ``max_lateness_p99_ms``;
+* its hold never overflowed (delays longer than the hold's room, 12 s);
 * the delay its controller saw is the planned one: the consuming tick minus the sample's
   due instant has p99 at most ``max_delay_error_p99_ms`` (one control period by default:
   on time it is in [0, 1) tick), and at most ``max_late_frac`` of its samples reached it
@@ -93,6 +94,10 @@ def verdict(roles: dict, tol, calibration: dict | None = None) -> dict:
                 and f["rx_delay_error_p99_ms"] > tol.max_delay_error_p99_ms):
             reasons.append(f"{side} saw delays off by {f['rx_delay_error_p99_ms']:.2f} ms p99 "
                            f"(tolerance {tol.max_delay_error_p99_ms:g} ms)")
+        if rs.get("rx_hold_overflow"):
+            from .node import HOLD_S
+            reasons.append(f"{side} dropped {rs['rx_hold_overflow']} samples: its hold was "
+                           f"full (delays beyond {HOLD_S:g} s)")
         if f["rx_late_frac"] is not None and f["rx_late_frac"] > tol.max_late_frac:
             reasons.append(f"{side} got {f['rx_late']} samples after they were due "
                            f"({100 * f['rx_late_frac']:.2f} %, up to {f['rx_late_max_ms']:.1f} ms; "

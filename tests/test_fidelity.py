@@ -50,6 +50,7 @@ def test_a_run_within_tolerances_is_faithful():
     ("master", {"lateness_p99_us": 45_000.0}, "master tick lateness p99 45.0 ms"),
     ("slave", {"rx_delay_error_p99_ms": 7.5}, "slave saw delays off by 7.50 ms p99"),
     ("master", {"rx_late": 50, "rx_late_max_ms": 12.0}, "master got 50 samples after they were due"),
+    ("slave", {"rx_hold_overflow": 7}, "slave dropped 7 samples: its hold was full"),
 ])
 def test_each_tolerance_makes_a_run_unfaithful_with_one_line(side, kw, words):
     v = verdict(_roles(**{side: _side(**kw)}), RealtimeConf())
