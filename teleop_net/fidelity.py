@@ -90,8 +90,8 @@ def verdict(roles: dict, tol, calibration: dict | None = None) -> dict:
         if f["lateness_p99_ms"] is not None and f["lateness_p99_ms"] > tol.max_lateness_p99_ms:
             reasons.append(f"{side} tick lateness p99 {f['lateness_p99_ms']:.1f} ms "
                            f"(tolerance {tol.max_lateness_p99_ms:g} ms)")
-        if (f["rx_delay_error_p99_ms"] is not None
-                and f["rx_delay_error_p99_ms"] > tol.max_delay_error_p99_ms):
+        if (f["rx_delay_error_p99_ms"] is not None   # (1e-9 ms: the tick's float round-off)
+                and f["rx_delay_error_p99_ms"] > tol.max_delay_error_p99_ms + 1e-9):
             reasons.append(f"{side} saw delays off by {f['rx_delay_error_p99_ms']:.2f} ms p99 "
                            f"(tolerance {tol.max_delay_error_p99_ms:g} ms)")
         if rs.get("rx_hold_overflow"):

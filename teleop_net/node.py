@@ -36,7 +36,7 @@ from .kernels.layout import (
 from .kernels.side import side_tick
 from .rtloop import ControlListener, DeadlineLoop, log, try_sched_fifo
 from .kernels import delayline as dlk
-from .kernels.layout import PK_SEQ
+from .kernels.layout import PK_SEQ, PK_TSEND
 from .sim import MAX_RX_PER_TICK as SIM_MAX_RX_PER_TICK
 from .sim import RELEASE_EPS, Experiment, make_sides
 
@@ -56,7 +56,8 @@ class Hold:
     (``order reorder``, zero delay): a sample pushed with its due instant is released at
     exactly that instant, in (due, seq) order, as the simulator's line releases it. Stats:
     samples consumed, late ones (consumed at a later tick than the first at or after their
-    due instant, i.e. they arrived after it), and the delay error each consumed sample saw.
+    due instant, and at least one tick after they were sent, as in the simulator: i.e. they
+    arrived after it), and the delay error each consumed sample saw.
     """
 
     def __init__(self, n_ticks: int, dt: float, hold_s: float = HOLD_S,
@@ -77,7 +78,12 @@ class Hold:
         self.late_max_s = 0.0
 
     def push(self, t_due: float) -> None:
-        """Hold the sample decoded into :attr:`row` until ``t_due`` [s, run time]."""
+        """Hold the sample decoded into :attr:`row` until ``t_due`` [s, run time], and at
+        least until one tick after it was sent: the simulator's order, where a tick takes
+        what is due before the other side's packet of the same tick enters the line (so a
+        sample due at its send instant, netem reorder's "at once" or a 0 ms profile, is
+        seen at the next tick, however late the receiving loop runs)."""
+        t_due = max(t_due, self.row[PK_TSEND] + self.dt)
         dlk.delay_line_push(self.dl, t_due, int(self.row[PK_SEQ]), self.row, 0.0, 0.0,
                             self.nm, self.rng, self.plan)
 

@@ -162,3 +162,33 @@ async def test_a_run_starved_by_a_cpu_hog_says_it_was_not_faithful(tmp_path):
     assert f"teleop-net run: {reason}" in err
     for side in ("master", "slave"):
         assert s["fidelity"]["roles"][side]["miss_frac"] > s["fidelity"]["tolerances"]["max_miss_frac"]
+
+
+def test_hold_releases_at_due_and_counts_only_real_lateness():
+    """A sample due at its send instant (netem reorder's copies sent at once, a 0 ms
+    profile) is on time at the next tick, as in the simulator; one pushed after the tick
+    that should have taken it is late, by the ticks it missed."""
+    import numpy as np
+    from teleop_net.kernels.layout import PK_SEQ, PK_TSEND, PK_WIDTH
+    from teleop_net.node import Hold
+    dt = 1e-3
+    h = Hold(100, dt, 1.0)
+    rx = np.zeros((16, PK_WIDTH))
+
+    def push(seq, t_send, due):
+        h.row[:] = 0.0
+        h.row[PK_SEQ], h.row[PK_TSEND] = seq, t_send
+        h.push(due)
+    push(1, 0.010, 0.010)            # at once: due at the send instant
+    push(2, 0.010, 0.0125)           # due between ticks
+    assert h.pop(0.010, rx) == 0     # never in the tick that sent it
+    assert h.pop(0.011, rx) == 1 and rx[0, PK_SEQ] == 1
+    assert h.pop(0.012, rx) == 0
+    assert h.pop(0.013, rx) == 1 and rx[0, PK_SEQ] == 2
+    assert h.late == 0
+    push(3, 0.010, 0.014)            # arrives after its tick (0.014) has run
+    assert h.pop(0.016, rx) == 1
+    assert h.late == 1 and abs(h.late_max_s - 0.002) < 1e-12
+    st = h.stats()
+    assert st["rx_consumed"] == 3 and st["rx_late"] == 1
+    assert abs(st["rx_delay_error_max_ms"] - 2.0) < 1e-9
