@@ -36,7 +36,7 @@ from .limits import DT, check_duration, check_seed  # DT: the seed's 1 kHz contr
 from .metrics import compute_metrics, operator_reference
 from .metrics import load_kernels as load_metrics_kernels
 from .pages import mapped
-from .profiles import Profile, load_profile, profile_arrays
+from .profiles import Profile, profile_arrays, profile_from_spec
 from .robots import make_plant_params
 
 SCENARIOS = {"free": SCENARIO_FREE, "contact": SCENARIO_CONTACT}
@@ -66,7 +66,7 @@ def make_experiment(controller: str = "proposed", profile: str = "slow_varying",
                     netem=None) -> Experiment:
     """Parse and validate user input into an :class:`Experiment` (raises InputError)."""
     spec = parse_controller(controller)
-    prof = load_profile(profile) if not isinstance(profile, Profile) else profile
+    prof = profile_from_spec(profile)   # a shipped name, a CSV path or a generator spec
     if scenario not in SCENARIOS:
         raise InputError("--scenario", scenario, "must be free or contact")
     duration = check_duration(duration, "--duration")

@@ -140,3 +140,15 @@ def test_tn_test_with_a_filter_that_matches_nothing_fails():
                        capture_output=True, text=True, cwd=root, timeout=600)
     assert r.returncode == 5, (r.returncode, r.stdout, r.stderr)
     assert "tn: no tests collected" in r.stderr
+
+
+def test_sim_takes_a_generator_spec_as_the_readme_says(tmp_path):
+    r = tn("sim", "--profile", "sine,mean=0.4,amp=0.1,freq=0.2", "--duration", "10", "--json",
+           cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    m = out["metrics"]
+    assert "sine" in out["config"]["profile"], out["config"]
+    assert abs(m["T1_mean_s"] - 0.4) < 0.05 and 0.45 < m["T1_max_s"] <= 0.5 + 1e-9
+    bad = tn("sim", "--profile", "sine,mean=-1", "--duration", "1", cwd=tmp_path)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
