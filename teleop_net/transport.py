@@ -16,7 +16,9 @@ Sessions come from a site config (:mod:`teleop_net.config`); everything here mov
     P/status/<role>      queryable: the role's status (codec telemetry map)
     P/control            control maps (codec.encode_control): start, stop
 
-Watch a run with any zenoh client, e.g. ``z_sub -k 'teleop/default/**'``.
+Watch a run with any zenoh client: connect to the run's hub endpoint (``teleop-net run``
+prints it; ``runs/<id>/launcher.json`` holds it) and subscribe to ``<prefix>/<run>/**``
+(README, "Watching a run with any Zenoh client").
 """
 
 from __future__ import annotations
