@@ -86,25 +86,25 @@ def _err_group(a0, a1, a2, g, second, sq_all, sq_half, mx_all, mx_half, cnt_all,
     (the rows numpy's ``seg[np.all(np.isfinite(seg), axis=1)]`` keeps)."""
     if not (math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2)):
         return
-    c = 3 * g
     a0 = abs(a0)
     a1 = abs(a1)
     a2 = abs(a2)
-    cnt_all[g] += 1
-    sq_all[c] += a0 * a0
-    sq_all[c + 1] += a1 * a1
-    sq_all[c + 2] += a2 * a2
-    mx_all[c] = max(mx_all[c], a0)
-    mx_all[c + 1] = max(mx_all[c + 1], a1)
-    mx_all[c + 2] = max(mx_all[c + 2], a2)
+    _acc3(g, a0, a1, a2, sq_all, mx_all, cnt_all)
     if second:
-        cnt_half[g] += 1
-        sq_half[c] += a0 * a0
-        sq_half[c + 1] += a1 * a1
-        sq_half[c + 2] += a2 * a2
-        mx_half[c] = max(mx_half[c], a0)
-        mx_half[c + 1] = max(mx_half[c + 1], a1)
-        mx_half[c + 2] = max(mx_half[c + 2], a2)
+        _acc3(g, a0, a1, a2, sq_half, mx_half, cnt_half)
+
+
+@helper
+def _acc3(g, a0, a1, a2, sq, mx, cnt):
+    """Add one tick's |errors| of group g to a sum of squares, a max and a count."""
+    c = 3 * g
+    cnt[g] += 1
+    sq[c] += a0 * a0
+    sq[c + 1] += a1 * a1
+    sq[c + 2] += a2 * a2
+    mx[c] = max(mx[c], a0)
+    mx[c + 1] = max(mx[c + 1], a1)
+    mx[c + 2] = max(mx[c + 2], a2)
 
 
 @helper
