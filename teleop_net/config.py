@@ -33,6 +33,8 @@ checked when a role's session is opened (:func:`check_files`, naming the file, f
 path), so a host holds only the keys of the roles it runs.
     [experiment]  controller, profile, scenario (str), duration_s (float > 0), seed (int >= 0)
     [link]        netem (str, netem-style spec; absent = none), order (str)
+    [[bridge]]    src (key expression), dst (key prefix), profile (spec), netem (spec):
+                  one rule of ``teleop-net link`` in bridge mode (teleop_net.bridge)
     [realtime]    sched_fifo (bool), spin_us (int, 0..999), priority (int, 1..99);
                   fidelity tolerances (teleop_net.fidelity): max_miss_frac (0.05),
                   max_lateness_p99_ms (20), max_delay_error_p99_ms (1), max_late_frac (0.001)
@@ -166,6 +168,20 @@ class LinkConf:
 
 
 @dataclass(frozen=True)
+class BridgeConf:
+    """A ``[[bridge]]`` rule (:class:`teleop_net.bridge.BridgeRule`'s fields)."""
+
+    src: str
+    dst: str
+    profile: str | None = None   # None: the site's experiment profile
+    netem: str | None = None
+
+    @property
+    def label(self) -> str:
+        return f"{self.src}=>{self.dst}/"
+
+
+@dataclass(frozen=True)
 class RealtimeConf:
     sched_fifo: bool = True    # try SCHED_FIFO (falls back with a warning when not permitted)
     spin_us: int = 0           # busy-wait this long before each deadline [us] (0: sleep only)
@@ -191,6 +207,7 @@ class SiteConfig:
     tls: TlsConf | None = None
     auth: AuthConf | None = None
     acl: AclConf = AclConf()
+    bridge: tuple[BridgeConf, ...] = ()
     source: str = field(default="<defaults>", compare=False)  # file it came from
 
     def role(self, role: str) -> tuple[str, tuple[str, ...], tuple[str, ...]]:
@@ -330,6 +347,32 @@ def _load_profile(s: str) -> None:
 def _parse_netem(s: str) -> None:
     from .netem import parse_netem
     parse_netem(s, where="netem")
+
+
+def _profile_spec(s: str) -> None:
+    from .profiles import profile_from_spec
+    profile_from_spec(s)
+
+
+def _bridge(v: "_V", what: str, val: Any) -> tuple:
+    from .bridge import check_dst, check_rules, check_src
+    if not isinstance(val, list):
+        v.fail(what, f"expected an array of tables ([[bridge]]), got {_tname(val)}")
+    out = []
+    for i, tbl in enumerate(val):
+        w = f"{what}[{i}]"
+        f = _fields(v, w, tbl, {
+            "src": lambda w2, y: check_src(v.str_(w2, y), v.where, w2),
+            "dst": lambda w2, y: check_dst(v.str_(w2, y), v.where, w2),
+            "profile": lambda w2, y: v.parsed(w2, y, _profile_spec),
+            "netem": lambda w2, y: (v.parsed(w2, y.strip(), _parse_netem)
+                                    if v.str_(w2, y, empty=True).strip() else None)})
+        for k in ("src", "dst"):
+            if k not in f:
+                v.fail(f"{w}.{k}", "missing (a rule needs src and dst)")
+        out.append(BridgeConf(**f))
+    check_rules(out, v.where)
+    return tuple(out)
 
 
 def _duration(v: "_V", what: str, val: Any) -> float:
@@ -488,6 +531,7 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
             "max_lateness_p99_ms": lambda w2, y: v.float_(w2, y, positive=True),
             "max_delay_error_p99_ms": lambda w2, y: v.float_(w2, y, positive=True),
             "max_late_frac": lambda w2, y: _fraction(v, w2, y)})),
+        "bridge": lambda w, x: _bridge(v, w, x),
     })
     if "name" not in top:
         v.fail("name", "missing (every site file names itself)")
@@ -706,14 +750,22 @@ def _toml_value(v: Any) -> str:
 
 
 def _toml_lines(d: dict, path: tuple[str, ...], out: list[str]) -> None:
-    scalars = {k: v for k, v in d.items() if not isinstance(v, dict)}
+    arrays = {k: v for k, v in d.items()
+              if isinstance(v, list) and v and all(isinstance(x, dict) for x in v)}
+    scalars = {k: v for k, v in d.items() if not isinstance(v, dict) and k not in arrays
+               and not (isinstance(v, list) and not v and k == "bridge")}
     tables = {k: v for k, v in d.items() if isinstance(v, dict)}
-    if path and (scalars or not tables):
+    if path and (scalars or not (tables or arrays)):
         out.append(f"\n[{'.'.join(path)}]")
     for k, v in scalars.items():
         out.append(f"{k} = {_toml_value(v)}")
     for k, v in tables.items():
         _toml_lines(v, path + (k,), out)
+    for k, lst in arrays.items():       # arrays of tables ([[bridge]]), flat ones only
+        for x in lst:
+            out.append(f"\n[[{'.'.join(path + (k,))}]]")
+            for k2, v2 in x.items():
+                out.append(f"{k2} = {_toml_value(v2)}")
 
 
 def site_to_toml(site: SiteConfig) -> str:

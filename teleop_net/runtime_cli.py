@@ -73,10 +73,53 @@ def cmd_role(args) -> int:
     return 0
 
 
+def bridge_rules(args, site):
+    """The bridge's rules: each ``--bridge`` (with ``--profile``/``--netem``, or the site's
+    profile and ``[link]`` netem), then the site's ``[[bridge]]`` tables; loops refused."""
+    from .bridge import BridgeRule, check_rules, parse_rule
+    from .netem import parse_netem
+    from .profiles import profile_from_spec
+    rules = []
+    for text in args.bridge or ():
+        src, dst = parse_rule(text, "--bridge")
+        rules.append(BridgeRule(src, dst))
+    rules += list(site.bridge)
+    check_rules(rules, "--bridge / [[bridge]]")
+    out = []
+    for r in rules:
+        if not isinstance(r, BridgeRule):   # a [[bridge]] table: its own profile and netem
+            netem = parse_netem(r.netem, where=f"[[bridge]] {r.label} netem") if r.netem else None
+            pspec = r.profile or (netem.profile if netem and netem.profile else site.experiment.profile)
+        else:
+            netem = link_netem(site)
+            pspec = netem.profile if netem and netem.profile else site.experiment.profile
+        out.append((r, profile_from_spec(pspec), netem))
+    return out
+
+
+def cmd_bridge(args, site) -> int:
+    from .bridge import run_bridge
+    rules = bridge_rules(args, site)
+    seed = site.experiment.seed if args.seed is None else args.seed
+    duration = None if args.duration is None else site.experiment.duration_s
+    summary = run_bridge(site, rules, int(seed), duration_s=duration)
+    if args.json:
+        from .cli import _print_json
+        _print_json(summary)
+    else:
+        for r in summary["rules"]:
+            c = r["counters"]
+            print(f"{r['src']} => {r['dst']}: " + ", ".join(f"{k} {v}" for k, v in c.items()
+                                                            if not k.startswith("bytes")))
+    return 0
+
+
 def cmd_link(args) -> int:
     from .link import LinkOptions, run_link
     from .profiles import profile_from_spec
     site = _site(args)
+    if args.bridge or site.bridge:
+        return cmd_bridge(args, site)
     netem = link_netem(site)
     prof = profile_from_spec(netem.profile if netem and netem.profile else site.experiment.profile)
     seed = netem.seed if netem and netem.seed is not None else site.experiment.seed
@@ -232,6 +275,11 @@ def add_commands(sub, add_experiment_flags) -> None:
                         "instant from OUT/start.json instead of waiting for the start message")
     p.add_argument("--t-start-wall", type=float, default=None, metavar="UNIX_S",
                    help="with --join: the run's start instant (wall clock, seconds)")
+    p.add_argument("--bridge", action="append", default=[], metavar="'SRC=>DST'",
+                   help="bridge mode (repeatable; also the site's [[bridge]] tables): delay any "
+                        "zenoh traffic on the key expression SRC through --profile/--netem and "
+                        "republish it under the prefix DST (demo/**=>delayed/ maps demo/a/b to "
+                        "delayed/a/b); runs until --duration or Ctrl-C, no teleoperation link")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_link)
 

@@ -155,6 +155,31 @@ class RingSubscriber:
         return out
 
 
+class SampleRingSubscriber:
+    """:class:`RingSubscriber` for third-party traffic (the bridge): every sample as
+    ``(key, payload bytes, encoding, attachment bytes or None)``. The encoding is an opaque
+    token to hand back to :meth:`Session.put_sample` unchanged (``str()`` of it is the
+    MIME-like text, e.g. ``text/plain;utf-8``)."""
+
+    __slots__ = ("_sub", "key")
+
+    def __init__(self, sub, key: str):
+        self._sub, self.key = sub, key
+
+    def drain(self, max_n: int) -> list[tuple]:
+        """Up to ``max_n`` waiting samples, oldest first."""
+        out = []
+        recv = self._sub.try_recv
+        while len(out) < max_n:
+            s = recv()
+            if s is None:
+                break
+            a = s.attachment
+            out.append((str(s.key_expr), s.payload.to_bytes(), s.encoding,
+                        None if a is None else a.to_bytes()))
+        return out
+
+
 def _bind_error(site: SiteConfig, role: str, err: Exception) -> InputError | None:
     msg = str(err)
     mode, listen, connect = site.role(role)
@@ -236,6 +261,20 @@ class Session:
         """Non-blocking subscriber (``try_recv``/``drain``) for the 1 kHz loop."""
         sub = self._z.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
         return RingSubscriber(self._keep(sub), key)
+
+    def sample_subscriber(self, key: str, capacity: int = 65536) -> SampleRingSubscriber:
+        """Non-blocking subscriber yielding ``(key, payload, encoding, attachment)``; the
+        oldest samples are dropped beyond ``capacity`` waiting (``RingChannel``)."""
+        sub = self._z.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        return SampleRingSubscriber(self._keep(sub), key)
+
+    def put_sample(self, key: str, data: bytes, encoding=None, attachment: bytes | None = None) -> None:
+        """Put ``data`` on ``key`` with the encoding (as given by
+        :meth:`SampleRingSubscriber.drain`, or a string) and attachment kept; REAL_TIME +
+        BLOCK + express like :meth:`publisher`."""
+        self._z.put(key, data, encoding=encoding, attachment=attachment,
+                    priority=zenoh.Priority.REAL_TIME,
+                    congestion_control=zenoh.CongestionControl.BLOCK, express=True)
 
     def callback_subscriber(self, key: str, fn: Callable[[bytes, str], None]) -> None:
         """Call ``fn(payload, key)`` for every sample (on a zenoh-owned Python thread)."""
