@@ -316,8 +316,9 @@ def run_bridge(site, rules: list[tuple[BridgeRule, object, object]], seed: int,
                     got = sub.drain(4096)
                     if got:
                         ln.admit(clock(), got)
-            for ln in lines:
-                ln.release(clock(), put, clock)
+            for ln in lines:     # everything due (pop returns at most 256 at a time)
+                while ln.release(clock(), put, clock) == len(ln.out_seq):
+                    pass
             nxt = min(ln.next_release() for ln in lines)
             now = clock()
             if nxt > now:

@@ -73,7 +73,7 @@ def cmd_role(args) -> int:
     return 0
 
 
-def bridge_rules(args, site):
+def bridge_rules(args, site, profile=None):
     """The bridge's rules: each ``--bridge`` (with ``--profile``/``--netem``, or the site's
     profile and ``[link]`` netem), then the site's ``[[bridge]]`` tables; loops refused."""
     from .bridge import BridgeRule, check_rules, parse_rule
@@ -92,14 +92,14 @@ def bridge_rules(args, site):
             pspec = r.profile or (netem.profile if netem and netem.profile else site.experiment.profile)
         else:
             netem = link_netem(site)
-            pspec = netem.profile if netem and netem.profile else site.experiment.profile
+            pspec = profile or (netem.profile if netem and netem.profile else site.experiment.profile)
         out.append((r, profile_from_spec(pspec), netem))
     return out
 
 
-def cmd_bridge(args, site) -> int:
+def cmd_bridge(args, site, profile=None) -> int:
     from .bridge import run_bridge
-    rules = bridge_rules(args, site)
+    rules = bridge_rules(args, site, profile)
     seed = site.experiment.seed if args.seed is None else args.seed
     duration = None if args.duration is None else site.experiment.duration_s
     summary = run_bridge(site, rules, int(seed), duration_s=duration)
@@ -117,8 +117,11 @@ def cmd_bridge(args, site) -> int:
 def cmd_link(args) -> int:
     from .link import LinkOptions, run_link
     from .profiles import profile_from_spec
+    if args.bridge:   # --profile: any profile spec (generators too), for the --bridge rules
+        profile, args.profile = args.profile, None
+        return cmd_bridge(args, _site(args), profile)
     site = _site(args)
-    if args.bridge or site.bridge:
+    if site.bridge:
         return cmd_bridge(args, site)
     netem = link_netem(site)
     prof = profile_from_spec(netem.profile if netem and netem.profile else site.experiment.profile)

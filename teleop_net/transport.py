@@ -32,6 +32,8 @@ import zenoh
 from .config import SiteConfig, check_files, zenoh_config_json
 from .errors import InputError
 
+MAX_PUT_PUBLISHERS = 1024    # keys of put_sample with their own declared publisher
+
 _log_once = threading.Lock()
 _log_done = False
 
@@ -219,6 +221,7 @@ class Session:
                 raise ie from None
             raise
         self._decl: list = []
+        self._put_pubs: dict = {}
         self._closed = False
 
     # -- context manager --
@@ -271,10 +274,19 @@ class Session:
     def put_sample(self, key: str, data: bytes, encoding=None, attachment: bytes | None = None) -> None:
         """Put ``data`` on ``key`` with the encoding (as given by
         :meth:`SampleRingSubscriber.drain`, or a string) and attachment kept; REAL_TIME +
-        BLOCK + express like :meth:`publisher`."""
-        self._z.put(key, data, encoding=encoding, attachment=attachment,
-                    priority=zenoh.Priority.REAL_TIME,
-                    congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        BLOCK + express like :meth:`publisher`. A publisher is declared for each of the first
+        :data:`MAX_PUT_PUBLISHERS` keys (a declared publisher puts faster)."""
+        pub = self._put_pubs.get(key)
+        if pub is None:
+            if len(self._put_pubs) >= MAX_PUT_PUBLISHERS:   # many keys: no publisher each
+                self._z.put(key, data, encoding=encoding, attachment=attachment,
+                            priority=zenoh.Priority.REAL_TIME,
+                            congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+                return
+            pub = self._put_pubs[key] = self._keep(self._z.declare_publisher(
+                key, express=True, priority=zenoh.Priority.REAL_TIME,
+                congestion_control=zenoh.CongestionControl.BLOCK))
+        pub.put(data, encoding=encoding, attachment=attachment)
 
     def callback_subscriber(self, key: str, fn: Callable[[bytes, str], None]) -> None:
         """Call ``fn(payload, key)`` for every sample (on a zenoh-owned Python thread)."""

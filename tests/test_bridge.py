@@ -136,6 +136,11 @@ def cb(s):
 with zenoh.open(conf) as s:
     s.declare_subscriber("delayed/**", cb)
     s.declare_subscriber("lossout/**", cb)
+    t_end = time.monotonic() + 20
+    while not list(s.info.peers_zid()):      # connected to the bridge (it retries)
+        assert time.monotonic() < t_end, "no bridge"
+        time.sleep(0.01)
+    time.sleep(0.3)                          # our subscriptions reach it
     print("ready", flush=True)
     deadline = time.monotonic() + wait_s
     last = 0
@@ -201,14 +206,14 @@ def test_bridge_between_plain_zenoh_processes(tmp_path):
     print(f"bridge: p50 {p50:.3f} ms, p1/p99 {np.percentile(d, [1, 99])}, lossy {lossy}")
     assert abs(p50 - 200.0) < 1.0, (p50, np.percentile(d, [1, 99]))
     c = plain["counters"]
-    assert c["received"] == c["sent"] == c["delivered"] == n and c["lost"] == c["duplicated"] == 0
+    assert c["received"] == c["sent"] == c["delivered"] == n and c["lost"] == c["duplicated"] == 0, c
     # the lossy rule: counters in netem's proportions, and what the subscriber got
     c = lossy["counters"]
     assert c["received"] == c["sent"] == n
     assert 0.06 < c["lost"] / n < 0.14, c
     assert 0.025 < c["duplicated"] / n < 0.08, c
-    assert c["delivered"] == n + c["duplicated"] - c["lost"] - c["overflow"]
-    assert len(b) == c["delivered"]
+    assert c["delivered"] == n + c["duplicated"] - c["lost"] - c["overflow"], c
+    assert len(b) == c["delivered"], (len(b), c)
     assert len(b) - len({r[1] for r in b}) > 0               # some duplicates arrived
     db = np.array([r[2] for r in b]) * 1e3
-    assert abs(float(np.percentile(db, 50)) - 200.0) < 1.0
+    assert abs(float(np.percentile(db, 50)) - 200.0) < 1.0, np.percentile(db, [1, 50, 99])
