@@ -217,3 +217,22 @@ def test_bridge_between_plain_zenoh_processes(tmp_path):
     assert len(b) - len({r[1] for r in b}) > 0               # some duplicates arrived
     db = np.array([r[2] for r in b]) * 1e3
     assert abs(float(np.percentile(db, 50)) - 200.0) < 1.0, np.percentile(db, [1, 50, 99])
+
+
+def test_bridge_line_corrupts_one_bit_and_keeps_key_encoding_attachment():
+    from teleop_net.bridge import BridgeLine, BridgeRule
+    from teleop_net.netem import parse_netem
+    from teleop_net.profiles import profile_from_spec
+    ln = BridgeLine(BridgeRule("demo/**", "out"), 0, profile_from_spec("constant_200ms"),
+                    parse_netem("corrupt 100%"), seed=1)
+    data = bytes(range(64))
+    ln.admit(1.0, [("demo/a/b", data, "ENC", b"att")])
+    got = []
+    assert ln.release(1.1, lambda *a: got.append(a), lambda: 1.2) == 0     # not due yet
+    assert ln.release(1.2 + 1e-9, lambda *a: got.append(a), lambda: 1.2) == 1
+    (key, out, enc, att), = got
+    assert (key, enc, att) == ("out/a/b", "ENC", b"att") and len(out) == len(data)
+    flips = sum(bin(x ^ y).count("1") for x, y in zip(out, data))
+    assert flips == 1
+    c = ln.counters()
+    assert c["corrupted"] == c["delivered"] == 1 and c["in_flight"] == 0
