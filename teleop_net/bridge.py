@@ -295,6 +295,7 @@ def run_bridge(site, rules: list[tuple[BridgeRule, object, object]], seed: int,
         subs = [sess.sample_subscriber(ln.rule.src, RING_CAPACITY) for ln in lines]
         put = sess.put_sample
         t0 = time.perf_counter_ns()
+        t_start_wall = time.time()          # the bridge's time 0 on the wall clock
 
         def clock() -> float:
             return (time.perf_counter_ns() - t0) * 1e-9
@@ -324,5 +325,6 @@ def run_bridge(site, rules: list[tuple[BridgeRule, object, object]], seed: int,
             if nxt > now:
                 time.sleep(min(POLL_S, nxt - now))
     summary = {"role": "bridge", "seed": seed, "time_base": "arrival at the bridge",
+               "t_start_wall": t_start_wall,
                "rules": [ln.summary() for ln in lines]}
     return summary

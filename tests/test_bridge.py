@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -98,10 +99,11 @@ conf.insert_json5("connect/endpoints", json.dumps([ep]))
 conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
 conf.insert_json5("scouting/multicast/enabled", "false")
 with zenoh.open(conf) as s:
+    lossy = len(sys.argv) < 5
     pa = s.declare_publisher(f"demo/{pid}/arm/joint")
-    pb = s.declare_publisher(f"lossy/{pid}/x")
+    pb = s.declare_publisher(f"lossy/{pid}/x") if lossy else None
     t_end = time.monotonic() + 20
-    while not (pa.matching_status.matching and pb.matching_status.matching):
+    while not (pa.matching_status.matching and (pb is None or pb.matching_status.matching)):
         assert time.monotonic() < t_end, "no bridge"
         time.sleep(0.01)
     time.sleep(0.3)
@@ -112,7 +114,8 @@ with zenoh.open(conf) as s:
             time.sleep(max(0.0, min(0.0005, t_next - time.monotonic())))
         body = struct.pack("<qd", i, time.time()) + b"x" * 48
         pa.put(body, encoding="text/x-demo;v=1", attachment=f"a/{i}".encode())
-        pb.put(body, encoding="text/x-demo;v=1", attachment=f"b/{i}".encode())
+        if pb is not None:
+            pb.put(body, encoding="text/x-demo;v=1", attachment=f"b/{i}".encode())
     time.sleep(0.2)
 print(json.dumps({"teleop_net_imported": "teleop_net" in sys.modules}))
 '''
@@ -132,7 +135,7 @@ def cb(s):
     i, t0 = struct.unpack_from("<qd", s.payload.to_bytes())
     a = s.attachment
     rows.append((str(s.key_expr), i, t - t0, str(s.encoding), None if a is None else a.to_bytes().decode(),
-                 len(s.payload.to_bytes())))
+                 len(s.payload.to_bytes()), t0))
 with zenoh.open(conf) as s:
     s.declare_subscriber("delayed/**", cb)
     s.declare_subscriber("lossout/**", cb)
@@ -153,31 +156,33 @@ json.dump({"rows": rows, "teleop_net_imported": "teleop_net" in sys.modules}, op
 '''
 
 
-@pytest.mark.slow
-def test_bridge_between_plain_zenoh_processes(tmp_path):
+def _site_file(tmp_path, bridge=None):
     port = config.free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
     site = config.with_overrides(
         config.default_site(), zenoh={"connect": [ep]}, roles={"link": {"listen": [ep], "connect": []}},
-        bridge=[{"src": "lossy/**", "dst": "lossout/", "profile": "constant_200ms",
-                 "netem": "loss 10% duplicate 5%"}])
+        bridge=bridge)
     site_file = tmp_path / "site.toml"
     site_file.write_text(config.site_to_toml(site))
     (tmp_path / "pub.py").write_text(PUB)
     (tmp_path / "sub.py").write_text(SUB)
-    n = 2500                                         # 5 s at 500 Hz
-    bridge = subprocess.Popen([*TN, "link", "--site", str(site_file), "--no-fifo",
-                               "--bridge", "demo/**=>delayed/", "--profile", "constant_200ms",
-                               "--duration", "9", "--json"],
+    return site_file, ep
+
+
+def _run(tmp_path, site_file, ep, n, bridge_args, pub_args=(), wait_s=25):
+    """Bridge, plain subscriber, plain publisher; (bridge summary, subscriber's rows)."""
+    bridge = subprocess.Popen([*TN, "link", "--site", str(site_file), "--no-fifo", *bridge_args,
+                               "--json"],
                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sub = pub = None
     try:
-        sub = subprocess.Popen([sys.executable, str(tmp_path / "sub.py"), ep, str(tmp_path / "rx.json"), "25"],
-                               stdout=subprocess.PIPE, text=True)
+        sub = subprocess.Popen([sys.executable, str(tmp_path / "sub.py"), ep, str(tmp_path / "rx.json"),
+                                str(wait_s)], stdout=subprocess.PIPE, text=True)
         assert sub.stdout.readline().strip() == "ready"
-        pub = subprocess.run([sys.executable, str(tmp_path / "pub.py"), ep, str(n), "7"],
+        pub = subprocess.run([sys.executable, str(tmp_path / "pub.py"), ep, str(n), "7", *pub_args],
                              capture_output=True, text=True, timeout=60)
         assert pub.returncode == 0, pub.stderr
+        bridge.send_signal(signal.SIGINT)    # stops taking samples, releases those in flight
         assert json.loads(pub.stdout)["teleop_net_imported"] is False
         out, err = bridge.communicate(timeout=60)
         assert bridge.returncode == 0, err[-2000:]
@@ -188,11 +193,19 @@ def test_bridge_between_plain_zenoh_processes(tmp_path):
                 p.kill()
     rx = json.loads((tmp_path / "rx.json").read_text())
     assert rx["teleop_net_imported"] is False
-    summary = json.loads(out.strip().splitlines()[-1])
+    return json.loads(out.strip().splitlines()[-1]), rx["rows"]
+
+
+@pytest.mark.slow
+def test_bridge_between_plain_zenoh_processes(tmp_path):
+    site_file, ep = _site_file(tmp_path, [{"src": "lossy/**", "dst": "lossout/", "profile": "constant_200ms",
+                                           "netem": "loss 10% duplicate 5%"}])
+    n = 2500                                         # 5 s at 500 Hz
+    summary, rows = _run(tmp_path, site_file, ep, n,
+                         ["--bridge", "demo/**=>delayed/", "--profile", "constant_200ms"])
     plain, lossy = summary["rules"]
     assert (plain["src"], plain["dst"], lossy["dst"]) == ("demo/**", "delayed/", "lossout/")
 
-    rows = rx["rows"]
     a = [r for r in rows if r[0].startswith("delayed/")]
     b = [r for r in rows if r[0].startswith("lossout/")]
     # keys, encoding, attachment and payload kept
@@ -236,3 +249,29 @@ def test_bridge_line_corrupts_one_bit_and_keeps_key_encoding_attachment():
     assert flips == 1
     c = ln.counters()
     assert c["corrupted"] == c["delivered"] == 1 and c["in_flight"] == 0
+
+
+@pytest.mark.slow
+def test_bridge_replays_a_sharply_varying_profile(tmp_path):
+    """sharp_varying (1-3 s, slopes up to 1.5 s/s) with 'order reorder' (no fifo hold on a
+    step down): each sample's delay is T1 at its arrival at the bridge, i.e. at its send
+    instant plus the first transport leg (~0.1-0.3 ms here), from the bridge's start."""
+    from teleop_net.profiles import interp_delay, profile_from_spec
+    site_file, ep = _site_file(tmp_path)
+    n = 2000                                         # 4 s at 500 Hz
+    summary, rows = _run(tmp_path, site_file, ep, n, ["--bridge", "demo/**=>delayed/", "--profile",
+                                                      "sharp_varying", "--netem", "order reorder"],
+                         pub_args=["demo-only"])
+    assert sorted(r[1] for r in rows) == list(range(n))
+    p = profile_from_spec("sharp_varying")
+    t_send = np.array([r[6] for r in rows]) - summary["t_start_wall"]
+    want = np.array([interp_delay(p.t, p.T1, t) for t in t_send])
+    err = (np.array([r[2] for r in rows]) - want) * 1e3
+    q = np.percentile(np.abs(err), [50, 99])
+    print(f"sharp_varying: |delay - T1(send)| p50 {q[0]:.3f} ms, p99 {q[1]:.3f} ms, "
+          f"delays {want.min():.3f}..{want.max():.3f} s")
+    assert want.max() - want.min() > 0.5              # the profile did vary over the run
+    # p50: the legs and the loop's lateness, as with the constant profile (~0.6 ms); the
+    # p99 is the bridge loop's scheduling on a loaded 2-core machine (the constant
+    # profile's p99 is 1-4 ms above 200 ms here too): loose bound
+    assert q[0] < 1.5 and q[1] < 10.0, q
