@@ -147,41 +147,36 @@ class RingSubscriber:
         s = self._sub.try_recv()
         return None if s is None else s.payload.to_bytes()
 
-    def drain(self, max_n: int) -> list[bytes]:
-        """Up to ``max_n`` waiting payloads, oldest first."""
+    @staticmethod
+    def _item(s):
+        return s.payload.to_bytes()
+
+    def drain(self, max_n: int) -> list:
+        """Up to ``max_n`` waiting items (payloads here), oldest first."""
         out = []
         recv = self._sub.try_recv
+        item = self._item
         while len(out) < max_n:
             s = recv()
             if s is None:
                 break
-            out.append(s.payload.to_bytes())
+            out.append(item(s))
         return out
 
 
-class SampleRingSubscriber:
+class SampleRingSubscriber(RingSubscriber):
     """:class:`RingSubscriber` for third-party traffic (the bridge): every sample as
     ``(key, payload bytes, encoding, attachment bytes or None)``. The encoding is an opaque
     token to hand back to :meth:`Session.put_sample` unchanged (``str()`` of it is the
     MIME-like text, e.g. ``text/plain;utf-8``)."""
 
-    __slots__ = ("_sub", "key")
+    __slots__ = ()
 
-    def __init__(self, sub, key: str):
-        self._sub, self.key = sub, key
-
-    def drain(self, max_n: int) -> list[tuple]:
-        """Up to ``max_n`` waiting samples, oldest first."""
-        out = []
-        recv = self._sub.try_recv
-        while len(out) < max_n:
-            s = recv()
-            if s is None:
-                break
-            a = s.attachment
-            out.append((str(s.key_expr), s.payload.to_bytes(), s.encoding,
-                        None if a is None else a.to_bytes()))
-        return out
+    @staticmethod
+    def _item(s):
+        a = s.attachment
+        return (str(s.key_expr), s.payload.to_bytes(), s.encoding,
+                None if a is None else a.to_bytes())
 
 
 def _bind_error(site: SiteConfig, role: str, err: Exception) -> InputError | None:
