@@ -276,7 +276,7 @@ class BridgeLine:
 
 def run_bridge(site, rules: list[tuple[BridgeRule, object, object]], seed: int,
                duration_s: float | None = None, stop: threading.Event | None = None,
-               ready=None) -> dict:
+               ready=None, sched_fifo: bool = False, priority: int = 85) -> dict:
     """Run the rules (``(rule, Profile, NetemSpec | None)``) until ``duration_s`` (None:
     until SIGINT/SIGTERM or ``stop``), then release what is still in flight (its delays
     are kept) and return the summary."""
@@ -294,6 +294,11 @@ def run_bridge(site, rules: list[tuple[BridgeRule, object, object]], seed: int,
     with transport.open_session(site, "link") as sess:
         subs = [sess.sample_subscriber(ln.rule.src, RING_CAPACITY) for ln in lines]
         put = sess.put_sample
+        if sched_fifo:   # this (the release loop's) thread only, after zenoh's threads exist
+            from .rtloop import try_sched_fifo
+            warn = try_sched_fifo(priority)
+            if warn:
+                log("bridge", f"warning: {warn}")
         t0 = time.perf_counter_ns()
         t_start_wall = time.time()          # the bridge's time 0 on the wall clock
 

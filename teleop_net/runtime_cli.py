@@ -102,7 +102,9 @@ def cmd_bridge(args, site, profile=None) -> int:
     rules = bridge_rules(args, site, profile)
     seed = site.experiment.seed if args.seed is None else args.seed
     duration = None if args.duration is None else site.experiment.duration_s
-    summary = run_bridge(site, rules, int(seed), duration_s=duration)
+    summary = run_bridge(site, rules, int(seed), duration_s=duration,
+                         sched_fifo=site.realtime.sched_fifo and not args.no_fifo,
+                         priority=min(99, site.realtime.priority + 5))
     if args.json:
         from .cli import _print_json
         _print_json(summary)

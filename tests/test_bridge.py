@@ -171,7 +171,7 @@ def _site_file(tmp_path, bridge=None):
 
 def _run(tmp_path, site_file, ep, n, bridge_args, pub_args=(), wait_s=25):
     """Bridge, plain subscriber, plain publisher; (bridge summary, subscriber's rows)."""
-    bridge = subprocess.Popen([*TN, "link", "--site", str(site_file), "--no-fifo", *bridge_args,
+    bridge = subprocess.Popen([*TN, "link", "--site", str(site_file), *bridge_args,
                                "--json"],
                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sub = pub = None
