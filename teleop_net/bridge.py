@@ -220,7 +220,7 @@ class BridgeLine:
             if n:
                 corrupted = None
                 if self.nm[dlk.NM_CORRUPT_P] > 0.0:
-                    for i in range(2 if dl.counters[dlk.DL_DUPLICATED] != dups else 1):
+                    for i in range(dlk.planned_rows(dl, dups)):
                         f = int(dl.plan[i, dlk.PL_FLAGS])
                         if f & dlk.FLAG_CORRUPT and not f & (dlk.FLAG_LOST | dlk.FLAG_OVERFLOW):
                             from .codec import corrupt_bytes

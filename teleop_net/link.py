@@ -149,7 +149,7 @@ class Direction:
             corrupted = None
             if n:
                 # the copies just planned: rows of the line's plan scratch (2 if duplicated)
-                for i in range(2 if dl.counters[dlk.DL_DUPLICATED] != dups else 1):
+                for i in range(dlk.planned_rows(dl, dups)):
                     f = int(dl.plan[i, dlk.PL_FLAGS])
                     if f & (dlk.FLAG_LOST | dlk.FLAG_OVERFLOW):
                         continue

@@ -788,6 +788,13 @@ def delay_line_len(dl):
     return dl.meta[DLM_COUNT]
 
 
+def planned_rows(dl: DelayLine, duplicated_before: int) -> int:
+    """Rows of ``dl.plan`` that the last :func:`delay_line_push` planned (2 when it made a
+    duplicate, else 1), given ``dl.counters[DL_DUPLICATED]`` read just before the push.
+    Rows flagged FLAG_LOST / FLAG_OVERFLOW were not enqueued."""
+    return 2 if dl.counters[DL_DUPLICATED] != duplicated_before else 1
+
+
 def counters_dict(dl: DelayLine) -> dict:
     """The DL_* counters by name (plus ``in_queue``), for reports and JSON."""
     d = {name: int(dl.counters[i]) for i, name in enumerate(DL_NAMES)}
