@@ -1,0 +1,1 @@
+"""Observation: live dashboard, reports, recordings and their export formats."""
