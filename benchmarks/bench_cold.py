@@ -10,7 +10,7 @@ a fresh process with ``TELEOP_NET_CACHE`` pointing at an empty folder, so numba 
 everything it calls; with ``--baseline DIR`` (a folder holding an earlier ``teleop_net/``,
 e.g. ``git archive <rev> teleop_net | tar -x -C DIR``) the two trees alternate, so both see
 the same machine state. Also prints when the first stderr line arrived (the progress line
-of :mod:`teleop_net.warm`) and, for a second run on the now warm cache, its wall time.
+of :mod:`teleop_net.runtime.warm`) and, for a second run on the now warm cache, its wall time.
 """
 
 from __future__ import annotations

@@ -123,7 +123,7 @@ def main(argv=None) -> dict:
     )
     from teleop_net.kernels.operator import make_force_observer_state
     from teleop_net.kernels.plant import make_plant_work
-    from teleop_net.profiles import profile_arrays
+    from teleop_net.model.profiles import profile_arrays
 
     plant_loop, observer_loop, ppc_loop, delay_loop = _loops()
     exp = sim.make_experiment(args.controller, "slow_varying", "free", args.duration, 0)

@@ -178,7 +178,7 @@ class Sampler(threading.Thread):
 # ---- the bare deadline loop (a child process) --------------------------------------------------
 
 def bare_worker(duration: float, fifo: bool, spin_us: int, out: str) -> int:
-    from teleop_net.rtloop import DeadlineLoop, try_sched_fifo
+    from teleop_net.runtime.rtloop import DeadlineLoop, try_sched_fifo
     warn = try_sched_fifo(80) if fifo else "disabled"
     n = int(round(duration * 1000))
     loop = DeadlineLoop(1e-3, spin_us * 1e-6, n)
@@ -333,7 +333,7 @@ def _ps_summary(ps: str, run_id: str) -> dict:
 # ---- delay errors ----------------------------------------------------------------------------
 
 def delay_errors(run_dir: Path, duration: float) -> dict:
-    from teleop_net.profiles import profile_arrays, profile_from_spec
+    from teleop_net.model.profiles import profile_arrays, profile_from_spec
     out: dict = {}
     t_p, T1, T2 = profile_arrays(profile_from_spec("slow_varying"))
     m = t_p <= duration
@@ -385,10 +385,11 @@ def _time_calls(fn, n: int) -> dict:
 
 
 def tick_costs(n: int = 20000) -> dict:
-    from teleop_net import codec, config, transport
+    from teleop_net.net import codec, transport
+    from teleop_net import config
     from teleop_net.kernels.layout import PK_WIDTH, REC_WIDTH, ROLE_MASTER, ROLE_SLAVE
     from teleop_net.kernels.side import side_tick
-    from teleop_net.node import warm_up
+    from teleop_net.runtime.node import warm_up
     from teleop_net.sim import make_experiment, make_sides
     la0 = loadavg()
     exp = make_experiment("proposed", "slow_varying", "free", 30.0, 0)

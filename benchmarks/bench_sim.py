@@ -160,7 +160,9 @@ def time_warmup(ctrl: str) -> dict:
 
 _E2E_SNIPPET = r"""
 import contextlib, io, json, sys, time
-from teleop_net import cli, metrics, sim
+from teleop_net.cli import commands as cli
+from teleop_net.model import metrics
+from teleop_net import sim
 T = {{}}
 def timed(key, f):
     def g(*a):

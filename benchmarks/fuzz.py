@@ -179,7 +179,7 @@ import json, sys, time
 import atheris
 with atheris.instrument_imports():
     import numpy as np
-    from teleop_net import codec
+    from teleop_net.net import codec
 out_path, t_end = sys.argv[1], time.time() + float(sys.argv[2])
 row = np.empty(14)
 counts = {"cases": 0, "accepted": 0, "escapes": 0, "first_escape": "", "rejected_by_reason": {}}
@@ -216,7 +216,7 @@ def run_atheris(seconds: float) -> Result | None:
     except ImportError:
         return None
     import numpy as np
-    from teleop_net import codec
+    from teleop_net.net import codec
     res = Result("decode_atheris")
     with tempfile.TemporaryDirectory() as d:
         seeds = Path(d) / "corpus"

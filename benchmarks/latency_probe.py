@@ -50,7 +50,7 @@ def _raw_session(listen=(), connect=()):
 # ---- B: the echo process ---------------------------------------------------------------------
 
 def echo_main(args) -> int:
-    from teleop_net import codec
+    from teleop_net.net import codec
     from teleop_net.kernels.layout import PK_WIDTH, ROLE_SLAVE
     row = np.zeros(PK_WIDTH)
     lock = threading.Lock()
@@ -66,7 +66,8 @@ def echo_main(args) -> int:
         token = z.liveliness().declare_token(args.key_out + "/alive")
         closer = z.close
     else:
-        from teleop_net import config, transport
+        from teleop_net import config
+        from teleop_net.net import transport
         site = config.load_site(args.site)
         sess = transport.open_session(site, "slave")
         keys = transport.Keys.of(site)
@@ -100,7 +101,7 @@ def _spawn_echo(extra: list[str]) -> subprocess.Popen:
 
 
 def _ping(pub_put, n: int, rate_hz: float, recv_ns: np.ndarray, warm_fn, send_ns: np.ndarray):
-    from teleop_net import codec
+    from teleop_net.net import codec
     from teleop_net.kernels.layout import PK_SEQ, PK_WIDTH, ROLE_MASTER
     row = np.zeros(PK_WIDTH)
     # warm up until echoes flow (mesh formed, link started)
@@ -142,7 +143,7 @@ def _stats(send_ns, recv_ns) -> dict:
 
 
 def probe_raw(n: int = 10000, rate_hz: float = 500.0) -> dict:
-    from teleop_net import codec
+    from teleop_net.net import codec
     from teleop_net.config import free_tcp_port
     from teleop_net.kernels.layout import PK_SEQ, PK_WIDTH
     port = free_tcp_port()
@@ -176,7 +177,8 @@ def probe_raw(n: int = 10000, rate_hz: float = 500.0) -> dict:
 
 
 def probe_link(n: int = 10000, rate_hz: float = 500.0, fifo: bool = True) -> dict:
-    from teleop_net import codec, config, transport
+    from teleop_net.net import codec, transport
+    from teleop_net import config
     from teleop_net.kernels.layout import PK_SEQ, PK_WIDTH
     run_id = f"probe{os.getpid()}"
     site = config.for_local_run(config.default_site(), run_id)

@@ -89,7 +89,7 @@ class Telemetry:
         self.lock = threading.Lock()
 
     def on(self, data: bytes, key: str) -> None:
-        from teleop_net import codec
+        from teleop_net.net import codec
         try:
             msg = codec.decode_telemetry(data)
         except Exception:  # noqa: BLE001 - a bad snapshot is skipped
@@ -113,7 +113,9 @@ def main(argv=None) -> int:
     ap.add_argument("--run-id", default=None)
     a = ap.parse_args(argv)
 
-    from teleop_net import config, transport
+    from teleop_net import config
+
+    from teleop_net.net import transport
 
     duration = a.minutes * 60.0
     run_id = a.run_id or f"soak-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:4]}"

@@ -34,9 +34,9 @@ path), so a host holds only the keys of the roles it runs.
     [experiment]  controller, profile, scenario (str), duration_s (float > 0), seed (int >= 0)
     [link]        netem (str, netem-style spec; absent = none), order (str)
     [[bridge]]    src (key expression), dst (key prefix), profile (spec), netem (spec):
-                  one rule of ``teleop-net link`` in bridge mode (teleop_net.bridge)
+                  one rule of ``teleop-net link`` in bridge mode (teleop_net.runtime.bridge)
     [realtime]    sched_fifo (bool), spin_us (int, 0..999), priority (int, 1..99);
-                  fidelity tolerances (teleop_net.fidelity): max_miss_frac (0.05),
+                  fidelity tolerances (teleop_net.runtime.fidelity): max_miss_frac (0.05),
                   max_lateness_p99_ms (20), max_delay_error_p99_ms (1), max_late_frac (0.001)
 """
 
@@ -113,7 +113,7 @@ class RoleConf:
 class TlsConf:
     """TLS for ``tls/`` (and ``quic/``) endpoints. ``cert``/``key`` may contain ``{role}``.
     With ``mtls`` both ends present a certificate: the remote's CN is its identity for
-    the access-control policy (``teleop_net.acl``)."""
+    the access-control policy (``teleop_net.net.acl``)."""
 
     root_ca: str | None = None
     cert: str | None = None
@@ -134,7 +134,7 @@ class AuthConf:
 
 @dataclass(frozen=True)
 class AclConf:
-    """Zenoh access control: the policy generated from the site (``teleop_net.acl``) or
+    """Zenoh access control: the policy generated from the site (``teleop_net.net.acl``) or
     the one in ``policy_file`` (the ``access_control`` table, JSON/JSON5/TOML)."""
 
     enabled: bool = False
@@ -163,13 +163,13 @@ class ExperimentConf:
 
 @dataclass(frozen=True)
 class LinkConf:
-    netem: str | None = None   # netem-style spec (teleop_net.netem); None: no impairment
-    order: str = "fifo"        # delivery order policy (teleop_net.netem.ORDERS)
+    netem: str | None = None   # netem-style spec (teleop_net.model.netem); None: no impairment
+    order: str = "fifo"        # delivery order policy (teleop_net.model.netem.ORDERS)
 
 
 @dataclass(frozen=True)
 class BridgeConf:
-    """A ``[[bridge]]`` rule (:class:`teleop_net.bridge.BridgeRule`'s fields)."""
+    """A ``[[bridge]]`` rule (:class:`teleop_net.runtime.bridge.BridgeRule`'s fields)."""
 
     src: str
     dst: str
@@ -186,7 +186,7 @@ class RealtimeConf:
     sched_fifo: bool = True    # try SCHED_FIFO (falls back with a warning when not permitted)
     spin_us: int = 0           # busy-wait this long before each deadline [us] (0: sleep only)
     priority: int = 80         # SCHED_FIFO priority, 1..99
-    # fidelity tolerances (teleop_net.fidelity): a run beyond any of them is not faithful
+    # fidelity tolerances (teleop_net.runtime.fidelity): a run beyond any of them is not faithful
     max_miss_frac: float = 0.05          # ticks started more than one period late, per side
     max_lateness_p99_ms: float = 20.0    # 99th percentile of a side's tick lateness [ms]
     max_delay_error_p99_ms: float = 1.0  # receiving loop: consuming tick - due, p99 [ms]
@@ -331,31 +331,31 @@ class _V:
 # the experiment's and the link's specs, checked when the site loads (the parsers the roles
 # use; imported when needed: they bring numpy and the kernels' modules)
 SCENARIOS = ("free", "contact")    # teleop_net.sim.SCENARIOS
-ORDERS = ("fifo", "reorder")       # teleop_net.netem.ORDERS
+ORDERS = ("fifo", "reorder")       # teleop_net.model.netem.ORDERS
 
 
 def _parse_controller(s: str) -> None:
-    from .controllers import parse_controller
+    from .model.controllers import parse_controller
     parse_controller(s, where=repr(s))
 
 
 def _load_profile(s: str) -> None:
-    from .profiles import load_profile
+    from .model.profiles import load_profile
     load_profile(s)
 
 
 def _parse_netem(s: str) -> None:
-    from .netem import parse_netem
+    from .model.netem import parse_netem
     parse_netem(s, where="netem")
 
 
 def _profile_spec(s: str) -> None:
-    from .profiles import profile_from_spec
+    from .model.profiles import profile_from_spec
     profile_from_spec(s)
 
 
 def _bridge(v: "_V", what: str, val: Any) -> tuple:
-    from .bridge import check_dst, check_rules, check_src
+    from .runtime.bridge import check_dst, check_rules, check_src
     if not isinstance(val, list):
         v.fail(what, f"expected an array of tables ([[bridge]]), got {_tname(val)}")
     out = []
@@ -484,7 +484,7 @@ def _check_security(v: _V, site: SiteConfig) -> None:
                         v.fail(f"{what}[{i}]", f"{e!r}: with [acl] identities from certificates "
                                                "every endpoint must be tls/ or quic/")
     if site.acl.policy_file is not None:
-        from .acl import load_policy_file
+        from .net.acl import load_policy_file
         load_policy_file(site.acl.policy_file, where=site.source)
 
 
@@ -673,7 +673,7 @@ def _security_dict(site: SiteConfig, role: str, mode: str) -> dict:
         # usrpwd identities are only known to the side that accepts a connection (the
         # connecting side authenticates, the acceptor does not): without mTLS, only a
         # router (which every client connects to) can enforce the policy.
-        from .acl import acl_policy, load_policy_file
+        from .net.acl import acl_policy, load_policy_file
         out["access_control"] = (load_policy_file(site.acl.policy_file, where=site.source)
                                  if site.acl.policy_file else acl_policy(site))
     return out

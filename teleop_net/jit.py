@@ -31,7 +31,7 @@ Cache location: numba's on-disk cache only checks the source file of the functio
 so a kernel that inlines code from another module kept running stale code after that module
 changed. The cache therefore lives in a folder named by a hash of every jitted source file
 (``$TELEOP_NET_CACHE`` or ``~/.cache/teleop-net/numba/<hash>``): any edit starts a fresh one.
-``teleop-net warm`` (:mod:`teleop_net.warm`) fills it up front.
+``teleop-net warm`` (:mod:`teleop_net.runtime.warm`) fills it up front.
 
 ``NUMBA_DISABLE_JIT=1`` turns every kernel into plain Python for coverage and debugging.
 """

@@ -12,7 +12,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from .metrics import headline
+from .model.metrics import headline
 
 DURATION_S = 20.0
 SPEC = Path(__file__).resolve().parent / "data" / "paper_sweep.toml"
@@ -43,7 +43,7 @@ def run_dir_name(point) -> str:
 
 
 def paper_headline(metrics: dict, controller_name: str) -> dict:
-    """The table's values of one row (:func:`teleop_net.metrics.headline` and more)."""
+    """The table's values of one row (:func:`teleop_net.model.metrics.headline` and more)."""
     m = metrics
     h = headline(m)
     h["chatter"] = max(m["chatter_p99_Nm_master"], m["chatter_p99_Nm_slave"])

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controllers import (
+from .model.controllers import (
     ControllerSpec, make_controller_params, parse_controller, resolve_plant_dependent,
 )
 from .errors import InputError
@@ -33,11 +33,11 @@ from .kernels.operator import (
 )
 from .kernels.side import SideParams, make_side_state, side_tick
 from .limits import DT, check_duration, check_seed  # DT: the seed's 1 kHz control loop
-from .metrics import compute_metrics, operator_reference
-from .metrics import load_kernels as load_metrics_kernels
-from .pages import mapped
-from .profiles import Profile, profile_arrays, profile_from_spec
-from .robots import make_plant_params
+from .model.metrics import compute_metrics, operator_reference
+from .model.metrics import load_kernels as load_metrics_kernels
+from .observe.pages import mapped
+from .model.profiles import Profile, profile_arrays, profile_from_spec
+from .model.robots import make_plant_params
 
 SCENARIOS = {"free": SCENARIO_FREE, "contact": SCENARIO_CONTACT}
 PACKET_BYTES = 8 * PK_WIDTH + 16  # wire size used for netem 'rate' in the simulator
@@ -55,7 +55,7 @@ class Experiment:
     duration: float = 20.0
     seed: int = 0
     dt: float = DT
-    netem: object = None  # teleop_net.netem.NetemSpec or None (pure profile replay)
+    netem: object = None  # teleop_net.model.netem.NetemSpec or None (pure profile replay)
     master_plant: str = "phantom_omni"
     slave_plant: str = "phantom_desktop"
     extra: dict = field(default_factory=dict)
@@ -205,7 +205,7 @@ class SimResult:
 
 def _touched(shape) -> np.ndarray:
     """A float64 array for the kernel to write every element of, its pages already mapped
-    (:func:`teleop_net.pages.mapped`; contents unspecified). Mapped lazily, the pages would
+    (:func:`teleop_net.observe.pages.mapped`; contents unspecified). Mapped lazily, the pages would
     fault inside the loop (BENCHMARKS.md)."""
     return mapped(shape)
 

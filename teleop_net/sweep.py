@@ -281,7 +281,7 @@ def parse_spec(raw: dict, source: str = "sweep spec", overrides: dict | None = N
 
 
 def _parse_grid(where: str, g: dict, mode: str) -> Grid:
-    from .controllers import REGISTRY, parse_controller
+    from .model.controllers import REGISTRY, parse_controller
     label = g.get("label")
     if label is not None and not isinstance(label, str):
         raise InputError(where, "label", "must be a string")
@@ -331,7 +331,7 @@ def _fmt_value(v) -> str:
 def _controller_with(base: str, params: list, where: str):
     """The spec string ``base,k=v...`` with the applicable swept params, and the parsed
     spec (axis values override the base's)."""
-    from .controllers import REGISTRY, parse_controller
+    from .model.controllers import REGISTRY, parse_controller
     spec = parse_controller(base, where=where)
     table = REGISTRY[spec.name][1]
     applied = [(k, float(v) if _is_num(v) else v) for k, v in params if k in table]
@@ -352,7 +352,7 @@ class _Validator:
     def profile(self, s: str) -> str:
         key = ("profile", s)
         if key not in self.cache:
-            from .profiles import profile_from_spec
+            from .model.profiles import profile_from_spec
             try:
                 p = profile_from_spec(s)
             except InputError as e:
@@ -371,14 +371,14 @@ class _Validator:
             if s is None:
                 self.cache[key] = None
             else:
-                from .netem import parse_netem
+                from .model.netem import parse_netem
                 self.cache[key] = parse_netem(s, where=f"{self.where}: netem").describe()
         return self.cache[key]
 
     def controller(self, s: str, spec) -> list:
         key = ("controller", s)
         if key not in self.cache:
-            from .controllers import make_controller_params
+            from .model.controllers import make_controller_params
             from .kernels.layout import ROLE_MASTER, ROLE_SLAVE
             from .sim import DT
             for role in (ROLE_MASTER, ROLE_SLAVE):
@@ -469,7 +469,7 @@ _PROFILES: dict = {}
 def _profile(s: str):
     """Profiles by spec string, loaded once per worker process."""
     if s not in _PROFILES:
-        from .profiles import profile_from_spec
+        from .model.profiles import profile_from_spec
         _PROFILES[s] = profile_from_spec(s)
     return _PROFILES[s]
 
@@ -481,13 +481,13 @@ def run_point(point: Point, run_dir: str | None = None):
     try:
         netem = None
         if point.netem is not None:
-            from .netem import parse_netem
+            from .model.netem import parse_netem
             netem = parse_netem(point.netem)
         exp = make_experiment(point.controller, _profile(point.profile), point.scenario,
                               point.duration, point.seed, netem)
         res = run_experiment(exp)
         if run_dir:
-            from .recording import write_run
+            from .observe.recording import write_run
             config = {"controller": point.controller, "profile": point.profile,
                       "profile_source": exp.profile.source, "scenario": point.scenario,
                       "duration_s": exp.duration, "seed": point.seed, "dt_s": exp.dt,
@@ -733,7 +733,7 @@ def warm_worker() -> float:
     """Load or compile the lockstep simulator's kernels in this process; seconds."""
     import fcntl
     from . import jit
-    from .warm import STEPS
+    from .runtime.warm import STEPS
     t0 = time.perf_counter()
     step = dict(STEPS)["lockstep simulator"]
     lock = Path(jit.cache_dir()) / ".sweep-warm.lock"

@@ -14,7 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from teleop_net import cli, config, runs
+from teleop_net import cli
+
+from teleop_net import config
+
+from teleop_net.runtime import runs
 from teleop_net.errors import InputError
 
 from proc_helpers import TN, run_cli

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from teleop_net import config
-from teleop_net.bridge import check_rules, intersects, literal_prefix, map_key, parse_rule
+from teleop_net.runtime.bridge import check_rules, intersects, literal_prefix, map_key, parse_rule
 from teleop_net.config import BridgeConf
 from teleop_net.errors import InputError
 
@@ -233,9 +233,9 @@ def test_bridge_between_plain_zenoh_processes(tmp_path):
 
 
 def test_bridge_line_corrupts_one_bit_and_keeps_key_encoding_attachment():
-    from teleop_net.bridge import BridgeLine, BridgeRule
-    from teleop_net.netem import parse_netem
-    from teleop_net.profiles import profile_from_spec
+    from teleop_net.runtime.bridge import BridgeLine, BridgeRule
+    from teleop_net.model.netem import parse_netem
+    from teleop_net.model.profiles import profile_from_spec
     ln = BridgeLine(BridgeRule("demo/**", "out"), 0, profile_from_spec("constant_200ms"),
                     parse_netem("corrupt 100%"), seed=1)
     data = bytes(range(64))
@@ -256,7 +256,7 @@ def test_bridge_replays_a_sharply_varying_profile(tmp_path):
     """sharp_varying (1-3 s, slopes up to 1.5 s/s) with 'order reorder' (no fifo hold on a
     step down): each sample's delay is T1 at its arrival at the bridge, i.e. at its send
     instant plus the first transport leg (~0.1-0.3 ms here), from the bridge's start."""
-    from teleop_net.profiles import interp_delay, profile_from_spec
+    from teleop_net.model.profiles import interp_delay, profile_from_spec
     site_file, ep = _site_file(tmp_path)
     n = 2000                                         # 4 s at 500 Hz
     summary, rows = _run(tmp_path, site_file, ep, n, ["--bridge", "demo/**=>delayed/", "--profile",

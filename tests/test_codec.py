@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from teleop_net import codec
-from teleop_net.codec import (MAX_PACKET_BYTES, SAMPLE_BYTES, SCHEMA_VERSION, DecodeCounters,
+from teleop_net.net import codec
+from teleop_net.net.codec import (MAX_PACKET_BYTES, SAMPLE_BYTES, SCHEMA_VERSION, DecodeCounters,
                               DecodeError, corrupt_bytes, decode_control, decode_sample,
                               decode_telemetry, encode_control, encode_sample,
                               encode_telemetry, peek_seq)

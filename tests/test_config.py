@@ -198,7 +198,7 @@ def test_site_order_sets_the_links_delivery_order():
     """[link] order reaches the NM_ORDER of the params the link makes (netem.to_params());
     an order word in the netem string itself wins."""
     from teleop_net.kernels import delayline as dlk
-    from teleop_net.runtime_cli import link_netem
+    from teleop_net.cli.runtime import link_netem
 
     def order_of(text):
         netem = link_netem(parse_site(text))
@@ -218,6 +218,7 @@ def test_site_order_sets_the_links_delivery_order():
 
 
 def test_site_choices_match_the_parsers():
-    from teleop_net import config, netem, sim
+    from teleop_net import config, sim
+    from teleop_net.model import netem
     assert config.ORDERS == netem.ORDERS
     assert config.SCENARIOS == tuple(sim.SCENARIOS)

@@ -19,14 +19,16 @@ import pytest
 from rich.console import Console
 from rich.style import Style
 
-from teleop_net import codec, link, node
-from teleop_net import dashboard as dash
+from teleop_net.net import codec
+
+from teleop_net.runtime import link, node
+from teleop_net.observe import dashboard as dash
 from teleop_net.kernels import delayline as dlk
 from teleop_net.kernels.layout import (
     N_CS, R_A, R_E, R_GC, R_GS, R_NVIOL, R_PC, R_PCS, R_PS, R_PSS, R_RXAGE, R_T, REC_WIDTH,
 )
-from teleop_net.profiles import load_profile, profile_arrays
-from teleop_net.transport import Keys
+from teleop_net.model.profiles import load_profile, profile_arrays
+from teleop_net.net.transport import Keys
 
 NOW = 100.0   # monotonic "now" of the synthetic snapshots [s]
 

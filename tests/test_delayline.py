@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from teleop_net.kernels import delayline as D
-from teleop_net.profiles import interp_delay, load_profile, profile_arrays, steps
+from teleop_net.model.profiles import interp_delay, load_profile, profile_arrays, steps
 
 
 def buffers(n=4096, w=1):

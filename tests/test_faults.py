@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from teleop_net.chunks import CHUNK_TICKS, merge_chunks
-from teleop_net.link import LINK_LOG_DTYPE
-from teleop_net.recording import read_run
+from teleop_net.runtime.chunks import CHUNK_TICKS, merge_chunks
+from teleop_net.runtime.link import LINK_LOG_DTYPE
+from teleop_net.observe.recording import read_run
 
 from proc_helpers import run_cli
 
@@ -312,7 +312,7 @@ async def test_link_restart_midrun_cli(tmp_path):
 
 def test_fault_specs_are_checked():
     from teleop_net.errors import InputError
-    from teleop_net.launcher import parse_faults
+    from teleop_net.runtime.launcher import parse_faults
     f = parse_faults(["kill:master@5", "stop:slave@2"], 3.0, 8.0)
     assert [(x["kind"], x["role"], x["at_s"]) for x in f] == [
         ("stop", "slave", 2.0), ("restart", "link", 3.0), ("kill", "master", 5.0)]

@@ -15,8 +15,8 @@ import pytest
 from teleop_net import config
 from teleop_net.config import RealtimeConf
 from teleop_net.errors import InputError
-from teleop_net.fidelity import verdict
-from teleop_net.runtime_cli import run_exit_status
+from teleop_net.runtime.fidelity import verdict
+from teleop_net.cli.runtime import run_exit_status
 
 from proc_helpers import TN, run_cli
 
@@ -170,7 +170,7 @@ def test_hold_releases_at_due_and_counts_only_real_lateness():
     that should have taken it is late, by the ticks it missed."""
     import numpy as np
     from teleop_net.kernels.layout import PK_SEQ, PK_TSEND, PK_WIDTH
-    from teleop_net.node import Hold
+    from teleop_net.runtime.node import Hold
     dt = 1e-3
     h = Hold(100, dt, 1.0)
     rx = np.zeros((16, PK_WIDTH))

@@ -25,14 +25,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from teleop_net import codec
-from teleop_net.codec import (REASONS, SAMPLE_BYTES, DecodeCounters, DecodeError, decode_sample,
+from teleop_net.net import codec
+from teleop_net.net.codec import (REASONS, SAMPLE_BYTES, DecodeCounters, DecodeError, decode_sample,
                               encode_sample)
 from teleop_net.config import SiteConfig, load_site, parse_site
 from teleop_net.errors import InputError
 from teleop_net.kernels.layout import PK_SEQ, PK_WIDTH, ROLE_MASTER, ROLE_SLAVE
-from teleop_net.netem import KEYWORDS, NetemSpec, parse_netem
-from teleop_net.profiles import Profile, profile_from_spec, read_profile_csv
+from teleop_net.model.netem import KEYWORDS, NetemSpec, parse_netem
+from teleop_net.model.profiles import Profile, profile_from_spec, read_profile_csv
 
 TIME_BOUND_S = 1.0        # per case, loaders and decoder
 SPEC_TIME_BOUND_S = 10.0  # profile generator specs: up to profiles.MAX_SAMPLES samples

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from teleop_net import metrics
+from teleop_net.model import metrics
 from teleop_net.kernels.layout import (
     R_COUT, R_CIN, R_E, R_EC, R_ES, R_GC, R_GS, R_NSAT, R_NVIOL, R_PCP, R_PCS, R_PCX, R_PSS,
     R_Q, R_QD, R_QR, R_TAU, R_TEST, R_TEXT, R_TR, R_VI, R_A, R_SAFE, REC_WIDTH,
@@ -15,7 +15,7 @@ from teleop_net.kernels.layout import (
 from teleop_net.kernels.operator import (
     SCENARIO_CONTACT, SCENARIO_FREE, human_reference, make_human_params,
 )
-from teleop_net.metrics import CONTACT_THRESHOLD_NM
+from teleop_net.model.metrics import CONTACT_THRESHOLD_NM
 from teleop_net.sim import DT, SCENARIOS, make_experiment, run_experiment
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from teleop_net import netem as N
+from teleop_net.model import netem as N
 from teleop_net.errors import InputError
 from teleop_net.kernels import delayline as D
 

@@ -8,7 +8,7 @@ import pytest
 import naive_plant as N
 from teleop_net.kernels import operator as O
 from teleop_net.kernels import plant as P
-from teleop_net.robots import make_plant_params
+from teleop_net.model.robots import make_plant_params
 
 DT = 1e-3  # s
 N_SUB = 4

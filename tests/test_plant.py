@@ -10,7 +10,7 @@ import pytest
 import naive_plant as N
 from teleop_net.kernels import operator as O
 from teleop_net.kernels import plant as P
-from teleop_net.robots import make_plant_params, plant_names
+from teleop_net.model.robots import make_plant_params, plant_names
 
 NAMES = ["phantom_omni", "phantom_desktop", "phantom_1_5"]
 DT = 1e-3  # controller tick, s

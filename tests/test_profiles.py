@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from teleop_net import profiles as P
+from teleop_net.model import profiles as P
 from teleop_net.errors import InputError
 
 

@@ -12,10 +12,10 @@ import matplotlib.image as mpimg  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from teleop_net import report  # noqa: E402
+from teleop_net.observe import report  # noqa: E402
 from teleop_net.cli import main  # noqa: E402
 from teleop_net.errors import InputError  # noqa: E402
-from teleop_net.recording import read_run, write_run  # noqa: E402
+from teleop_net.observe.recording import read_run, write_run  # noqa: E402
 from teleop_net.sim import make_experiment, run_experiment  # noqa: E402
 
 
@@ -180,7 +180,7 @@ def test_bad_input_is_input_error(sim_dir, tmp_path, capsys, damage):
 
 def test_csv_export_equals_the_recording(tmp_path):
     import numpy as np
-    from teleop_net.recording import export_csv, write_run
+    from teleop_net.observe.recording import export_csv, write_run
     from teleop_net.sim import make_experiment, run_experiment
     res = run_experiment(make_experiment("pd-d", "constant_200ms", "free", 0.3, 0))
     d = write_run(tmp_path / "r", "sim", {}, res.metrics, {"master": res.rec_m, "slave": res.rec_s},

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from teleop_net.kernels.layout import R_Q
-from teleop_net.recording import as_plain, read_run
+from teleop_net.observe.recording import as_plain, read_run
 from teleop_net.sim import make_experiment, run_experiment
 
 from proc_helpers import TN, netns_teardown, netns_unavailable, run_cli, two_host_netns
@@ -155,7 +155,8 @@ async def test_killing_the_slave_puts_the_master_in_safe_state(tmp_path):
 
 
 async def test_garbage_on_the_run_keys_is_counted_not_fatal(tmp_path):
-    from teleop_net import config, transport
+    from teleop_net import config
+    from teleop_net.net import transport
     run_id = "junk-" + uuid.uuid4().hex[:6]
     task = asyncio.create_task(run_cli(
         ["run", "--no-dash", "--no-fifo", "--duration", "5", "--profile", "constant_200ms",
@@ -212,7 +213,7 @@ async def test_two_network_namespaces(tmp_path):
         spawn(b, "slave", "--site", site_s, *common)
         code = (
             "import json,sys; from pathlib import Path; from teleop_net import config;"
-            "from teleop_net.launcher import conduct; from teleop_net.sim import make_experiment;"
+            "from teleop_net.runtime.launcher import conduct; from teleop_net.sim import make_experiment;"
             f"site=config.with_overrides(config.load_site({site_m!r}), run_id={run_id!r});"
             "exp=make_experiment('proposed','constant_200ms','free',3.0,0);"
             f"s=conduct(site, exp, Path({str(out_dir)!r}));"

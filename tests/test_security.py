@@ -62,7 +62,7 @@ enabled = true
 def certs_dir(tmp_path_factory):
     if shutil.which("openssl") is None:
         pytest.skip("needs openssl")
-    from teleop_net.certs import make_certs
+    from teleop_net.net.certs import make_certs
     d = tmp_path_factory.mktemp("certs")
     make_certs(d / "c", ips=["127.0.0.1", "10.200.0.1", "10.200.0.2"], dns=["localhost"],
                roles=[*ROLES5, "intruder"])
@@ -100,7 +100,7 @@ def test_missing_role_key_names_the_role_file(tmp_path, certs_dir):
 
 
 def test_session_open_reports_missing_certificate_as_one_line(tmp_path):
-    from teleop_net import transport
+    from teleop_net.net import transport
     site, path = _load(tmp_path, TLS_SITE)
     with pytest.raises(InputError) as ei:
         transport.open_session(site, "master")
@@ -195,7 +195,7 @@ def test_zenoh_tls_mapping_and_roundtrip(tmp_path, certs_dir):
 
 
 def test_acl_policy_structure():
-    from teleop_net.acl import acl_policy
+    from teleop_net.net.acl import acl_policy
     site = config.parse_site(TLS_SITE.replace('name = "t"', 'name = "t"\nrun_id = "r1"'))
     pol = acl_policy(site)
     assert pol["enabled"] is True and pol["default_permission"] == "deny"
@@ -237,7 +237,7 @@ def test_certs_command_verifies_against_ca(tmp_path):
                         "--ip", "10.200.0.2", "--dns", "localhost", "--role", "extra"],
                        capture_output=True, text=True, timeout=60)
     if "invalid choice" in r.stderr:
-        from teleop_net.certs import make_certs, site_snippet   # not wired into cli.py yet
+        from teleop_net.net.certs import make_certs, site_snippet   # not wired into cli.py yet
         make_certs(tmp_path / "c", ips=["10.200.0.1", "10.200.0.2"], dns=["localhost"],
                    roles=[*ROLES5, "extra"])
         out = site_snippet(tmp_path / "c")
@@ -268,7 +268,7 @@ def test_certs_command_verifies_against_ca(tmp_path):
     for role in ROLES5:
         config.check_files(site, role)
     # another CA's certificate does not verify
-    from teleop_net.certs import make_certs
+    from teleop_net.net.certs import make_certs
     make_certs(tmp_path / "rogue", ips=["10.200.0.1"], dns=[], roles=["link"])
     v = subprocess.run(["openssl", "verify", "-CAfile", str(c / "ca.crt"),
                         str(tmp_path / "rogue" / "link.crt")], capture_output=True, text=True)
@@ -276,7 +276,7 @@ def test_certs_command_verifies_against_ca(tmp_path):
 
 
 def test_certs_bad_input():
-    from teleop_net.certs import make_certs
+    from teleop_net.net.certs import make_certs
     with pytest.raises(InputError) as ei:
         make_certs("/nonexistent-never", ips=["10.0.0.300"])
     assert ei.value.where == "--ip"
@@ -297,7 +297,8 @@ def _netns_available() -> str | None:
 ATTACKER = r"""
 import json, sys, time, threading
 import numpy as np
-from teleop_net import codec, config, transport
+from teleop_net.net import codec, transport
+from teleop_net import config
 from teleop_net.kernels.layout import PK_SEQ, PK_WIDTH, ROLE_MASTER, ROLE_SLAVE
 site_path, run_id, ca, cert, key, seq0, secs, spoof = sys.argv[1:9]
 seq0 = float(seq0)
@@ -356,7 +357,7 @@ def tls_run(tmp_path_factory):
     why = _netns_available()
     if why:
         pytest.skip(why)
-    from teleop_net.certs import make_certs
+    from teleop_net.net.certs import make_certs
     tmp = tmp_path_factory.mktemp("tlsrun")
     (tmp / "sites").mkdir()
     for f in ("two_host_tls_master.toml", "two_host_tls_slave.toml"):
@@ -389,7 +390,7 @@ def tls_run(tmp_path_factory):
                  spawn(b, "slave", "--site", site_s, *common)]
         code = (
             "import json,sys; from pathlib import Path; from teleop_net import config;"
-            "from teleop_net.launcher import conduct; from teleop_net.sim import make_experiment;"
+            "from teleop_net.runtime.launcher import conduct; from teleop_net.sim import make_experiment;"
             f"site=config.with_overrides(config.load_site({site_m!r}), run_id={run_id!r});"
             f"exp=make_experiment('proposed','constant_200ms','free',{duration}.0,0);"
             f"s=conduct(site, exp, Path({str(out_dir)!r}));"

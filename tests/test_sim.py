@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from teleop_net import profiles
+from teleop_net.model import profiles
 from teleop_net.kernels import delayline as dlk
 from teleop_net.kernels.layout import (
     PK_WIDTH, R_E, R_NRX, R_PCS, R_PSS, R_EC, R_ES, R_R, R_RR, R_RXSEQ, REC_WIDTH,
@@ -247,7 +247,8 @@ def test_recordings_do_not_depend_on_the_buffers_initial_contents(monkeypatch, f
 
 
 def test_touched_arrays_are_mapped_float64(monkeypatch):
-    from teleop_net import pages, sim
+    from teleop_net.observe import pages
+    from teleop_net import sim
     for shape in ((5000, 57), (0, 57), (10, 2)):
         a = sim._touched(shape)
         assert a.shape == shape and a.dtype == np.float64 and a.flags.c_contiguous

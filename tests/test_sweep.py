@@ -19,7 +19,7 @@ import pytest
 
 from teleop_net import sweep as sw
 from teleop_net.cli import main
-from teleop_net.profiles import profile_from_spec
+from teleop_net.model.profiles import profile_from_spec
 from teleop_net.sim import make_experiment, run_experiment
 
 TN = [sys.executable, "-m", "teleop_net.cli"]
@@ -55,7 +55,7 @@ def _same(a, b) -> bool:
 
 def _direct_row(row: dict) -> dict:
     """The flattened metrics of the row's experiment run here, directly."""
-    from teleop_net.netem import parse_netem
+    from teleop_net.model.netem import parse_netem
     netem = parse_netem(row["netem"]) if row["netem"] else None
     exp = make_experiment(row["controller"], profile_from_spec(row["profile"]), row["scenario"],
                           row["duration_s"], row["seed"], netem)
@@ -289,9 +289,9 @@ def test_paper_spec_is_the_seeds_experiments():
 
 
 def test_paper_on_the_sweep_machinery_is_the_direct_table(tmp_path, capsys):
-    from teleop_net.cli import _finite
+    from teleop_net.cli.commands import _finite
     from teleop_net.paper import paper_headline
-    from teleop_net.recording import json_default
+    from teleop_net.observe.recording import json_default
     code, o, _ = _run(["paper", "--duration", "1", "--json", "--workers", "0"], tmp_path, capsys)
     assert code == 0
     rows = []

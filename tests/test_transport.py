@@ -10,7 +10,7 @@ import pytest
 
 from teleop_net.config import parse_site
 from teleop_net.errors import InputError
-from teleop_net.transport import Keys, open_session, wait_until
+from teleop_net.net.transport import Keys, open_session, wait_until
 
 
 def free_port() -> int:
@@ -184,7 +184,7 @@ mode = "router"
 listen = ["tcp/127.0.0.1:{port}"]
 connect = []
 ''', "<test>")
-    from teleop_net.transport import run_router
+    from teleop_net.net.transport import run_router
     stop = threading.Event()
     th = threading.Thread(target=run_router, args=(site, stop), daemon=True)
     th.start()

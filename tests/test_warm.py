@@ -11,7 +11,7 @@ import sys
 import numba
 import pytest
 
-from teleop_net.warm import PROGRESS_PREFIX, CompileProgress, count_kernels
+from teleop_net.runtime.warm import PROGRESS_PREFIX, CompileProgress, count_kernels
 
 TN = [sys.executable, "-m", "teleop_net.cli"]
 

@@ -16,7 +16,7 @@ each joint limit) and actuator torque saturation; both are physics, not control.
 
 All functions here are ``@njit`` kernels over float64 arrays; none allocates, validates,
 or does I/O. Parameter layout: a flat float64 vector indexed by the ``PP_*`` constants
-below; :func:`teleop_net.robots.make_plant_params` fills it.
+below; :func:`teleop_net.model.robots.make_plant_params` fills it.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Run statistics of the per-tick recordings in one jitted pass (:func:`teleop_net.metrics.compute_metrics`).
+"""Run statistics of the per-tick recordings in one jitted pass (:func:`teleop_net.model.metrics.compute_metrics`).
 
 The recordings are row-major (n, REC_WIDTH): :func:`rec_stats` reads each row once and
 adds into the accumulators the metrics need, in the order of the plain numpy expressions
@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from ..jit import helper, kernel, njit
-from ..pages import mapped
+from ..observe.pages import mapped
 from .layout import (
     R_A, R_CIN, R_COUT, R_E, R_EC, R_ES, R_GC, R_GS, R_NSAT, R_NVIOL, R_PCP, R_PCS, R_PCX,
     R_PSS, R_Q, R_QD, R_QR, R_SAFE, R_TAU, R_TEST, R_TEXT, R_TR, R_VI,

@@ -3,8 +3,8 @@ killed role loses at most the chunk in progress (``CHUNK_TICKS`` ticks = 1 s at 
 
 Chunks are written by a background thread (the 1 kHz loop only hands over an index).
 ``merge_chunks`` joins them into the role's ``<role>.npy`` (structured, see
-:mod:`teleop_net.recording`), also after a crash. The link writes its per-packet log the same
-way (``link-g<generation>-<dir>-<i>.npy``, see :mod:`teleop_net.link`).
+:mod:`teleop_net.observe.recording`), also after a crash. The link writes its per-packet log the same
+way (``link-g<generation>-<dir>-<i>.npy``, see :mod:`teleop_net.runtime.link`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .recording import REC_DTYPE, as_structured
+from ..observe.recording import REC_DTYPE, as_structured
 
 CHUNK_TICKS = 1000
 

@@ -16,7 +16,7 @@ written to ``runs/<id>/start.json``, so that a link restarted mid-run (``teleop-
 
 Each run is registered in ``runs/<id>/launcher.json`` (hub endpoint, run id, site file,
 launcher pid, start and end times) and ``runs/latest`` points at it
-(:mod:`teleop_net.runs`), so ``teleop-net dash`` in a second terminal attaches with no
+(:mod:`teleop_net.runtime.runs`), so ``teleop-net dash`` in a second terminal attaches with no
 flags; the launcher prints that hint (``attach: ...``) on stderr when the run starts.
 """
 
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from . import runs
-from .errors import InputError
+from ..errors import InputError
 from .rtloop import log
 
 ROLES = ("link", "slave", "master")
@@ -125,13 +125,13 @@ def _child_cmd(role: str, args, run_id: str, run_dir: Path, site_path: Path,
 
 def run_local(args) -> dict:
     """Run the distributed job on this host; returns the merged summary."""
-    from . import config
-    from .sim import make_experiment
+    from .. import config
+    from ..sim import make_experiment
 
     exp = make_experiment(args.controller, args.profile, args.scenario, float(args.duration),
                           args.seed)   # validates the experiment before anything starts
     if args.netem:
-        from .netem import parse_netem
+        from ..model.netem import parse_netem
         parse_netem(args.netem, where="--netem")
     # on a cold machine the three roles would each compile the same kernels at once: here,
     # once, with the progress line; they then load them from the cache
@@ -149,7 +149,7 @@ def run_local(args) -> dict:
     faults = parse_faults(getattr(args, "fault", None) or [],
                           getattr(args, "restart_link_at", None), float(args.duration))
     # a bare 1 kHz loop with the roles' scheduling, just before them: the machine's own
-    # figures beside the run's (teleop_net.fidelity)
+    # figures beside the run's (teleop_net.runtime.fidelity)
     from .fidelity import calibrate_subprocess
     rt = site.realtime
     calibration = calibrate_subprocess(1.0, rt.spin_us * 1e-6,
@@ -264,7 +264,7 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
     (shared folder) for the merged metrics. ``attach`` (how a client finds the run,
     :func:`attach_info`) goes into the summary as is.
     """
-    from . import codec, transport
+    from ..net import codec, transport
 
     procs = procs if procs is not None else {}
     events = RunEvents()
@@ -306,7 +306,7 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
             events.started_at = time.monotonic()
             events.add(event="start")
             if dash:
-                from .dashboard import run_dashboard_until
+                from ..observe.dashboard import run_dashboard_until
                 run_dashboard_until(sess, keys, done, duration_s=float(exp.duration))
             else:
                 while not done():
@@ -373,9 +373,9 @@ def merge_run(run_dir: Path, exp, site, netem) -> dict:
     """Per-role summaries and recordings of a run folder -> merged metrics (written too)."""
     from .chunks import merge_chunks
     from .link import LINK_LOG_DTYPE
-    from .metrics import compute_metrics, operator_reference
-    from .recording import as_plain, write_run
-    from .sim import SCENARIOS
+    from ..model.metrics import compute_metrics, operator_reference
+    from ..observe.recording import as_plain, write_run
+    from ..sim import SCENARIOS
 
     out: dict = {}
     roles = {}

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .kernels.layout import REC_COLUMNS, REC_WIDTH
+from ..errors import InputError
+from ..kernels.layout import REC_COLUMNS, REC_WIDTH
 
 SCHEMA_VERSION = 1
 REC_DTYPE = np.dtype([(name, "<f8") for name in REC_COLUMNS])

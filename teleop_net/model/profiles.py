@@ -19,7 +19,7 @@ line and the field.
 This module is the Python edge (loading, validation, generators, the ``name,k=v`` registry)
 plus the jitted lookup :func:`interp_delay` used inside the simulation and link loops.
 
-``python -m teleop_net.profiles regenerate`` rewrites the shipped files
+``python -m teleop_net.model.profiles regenerate`` rewrites the shipped files
 ``delay_profiles/*.csv`` (repository) and ``teleop_net/data/*.csv`` (package data) from the
 generator code below, and the ``delay_profiles/README.md`` statistics table.
 """
@@ -40,8 +40,8 @@ from teleop_net.jit import njit
 HEADER = ("t_s", "T1_s", "T2_s")
 HEADER_LINE = ",".join(HEADER)
 
-REPO_PROFILES_DIR = Path(__file__).resolve().parent.parent / "delay_profiles"
-PACKAGE_PROFILES_DIR = Path(__file__).resolve().parent / "data"
+REPO_PROFILES_DIR = Path(__file__).resolve().parents[2] / "delay_profiles"
+PACKAGE_PROFILES_DIR = Path(__file__).resolve().parents[1] / "data"
 
 DEFAULT_DT = 0.01  # [s] sampling period of the shipped/generated profiles
 DEFAULT_DURATION = 60.0  # [s]
@@ -602,7 +602,7 @@ or by path; a generator spec works too (`--profile "sine,mean=0.6,amp=0.1,freq=0
 `random_walk,...`, `steps,T1=0.2:0.8,hold=5`, `constant,T1=0.5,T2=0.7`).
 
 These files are generated, deterministically, by `teleop_net/profiles.py`
-(`python -m teleop_net.profiles regenerate`), which writes both this folder and the package
+(`python -m teleop_net.model.profiles regenerate`), which writes both this folder and the package
 data copy `teleop_net/data/` (a test checks the two are identical). The varying ones are
 bounded-rate random walks sampled every 10 ms: the rate is a clipped Ornstein-Uhlenbeck
 process (|dT/dt| <= max_rate by construction), the position is clamped to mean +- spread.
@@ -655,7 +655,7 @@ def regenerate(repo_dir: Path = REPO_PROFILES_DIR, package_dir: Path = PACKAGE_P
 
 
 def main(argv=None) -> int:
-    """``python -m teleop_net.profiles regenerate [--check] | list | show NAME_OR_SPEC``."""
+    """``python -m teleop_net.model.profiles regenerate [--check] | list | show NAME_OR_SPEC``."""
     argv = list(sys.argv[1:] if argv is None else argv)
     cmd = argv[0] if argv else "list"
     try:

@@ -10,7 +10,7 @@ import argparse
 import json
 import sys
 
-from .errors import InputError
+from ..errors import InputError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -32,7 +32,7 @@ def _finite(obj):
 
 
 def _print_json(obj) -> None:
-    from .recording import json_default
+    from ..observe.recording import json_default
     obj = json.loads(json.dumps(obj, default=json_default))
     sys.stdout.write(json.dumps(_finite(obj), allow_nan=False) + "\n")
 
@@ -51,7 +51,7 @@ def _add_experiment_flags(p):
 
 
 def _duration(s: str) -> float:
-    from .limits import check_duration
+    from ..limits import check_duration
     try:
         d = float(s)
     except ValueError:
@@ -62,13 +62,13 @@ def _duration(s: str) -> float:
 def _netem(spec):
     if spec is None:
         return None
-    from .netem import parse_netem
+    from ..model.netem import parse_netem
     return parse_netem(spec, where="--netem")
 
 
 def cmd_sim(args) -> int:
-    from .recording import write_run
-    from .sim import make_experiment, run_experiment
+    from ..observe.recording import write_run
+    from ..sim import make_experiment, run_experiment
     exp = make_experiment(args.controller, args.profile, args.scenario, _duration(args.duration),
                           args.seed, _netem(args.netem))
     res = run_experiment(exp)
@@ -83,7 +83,7 @@ def cmd_sim(args) -> int:
         _print_json({"config": config, "metrics": res.metrics})
     else:
         from rich.console import Console
-        from .metrics import headline
+        from ..model.metrics import headline
         h = headline(res.metrics)
         Console(stderr=False).print(
             f"[bold]{config['controller']}[/] {exp.profile.name} {exp.scenario} "
@@ -93,20 +93,20 @@ def cmd_sim(args) -> int:
 
 def cmd_paper(args) -> int:
     from pathlib import Path
-    from .paper import markdown_table, rich_table, run_paper
+    from ..paper import markdown_table, rich_table, run_paper
     from rich.console import Console
     err = Console(stderr=True)
     # the shipped sweep spec teleop_net/data/paper_sweep.toml, on the sweep machinery
-    from .limits import check_seed
+    from ..limits import check_seed
     rows = run_paper(_duration(args.duration), check_seed(args.seed, "--seed"), workers=args.workers,
                      scheduler=args.scheduler, out=args.out, show_progress=True)
     md = markdown_table(rows)
     if args.out:
         out = Path(args.out)
         (out / "paper.md").write_text(md + "\n")
-        if not getattr(args, "no_figures", False):   # teleop_net.report per run folder
+        if not getattr(args, "no_figures", False):   # teleop_net.observe.report per run folder
             from rich.progress import Progress
-            from .report import make_report
+            from ..observe.report import make_report
             with Progress(console=err, transient=True) as pb:
                 task = pb.add_task("figures", total=len(rows))
                 for r in rows:
@@ -124,7 +124,7 @@ def cmd_paper(args) -> int:
 
 def cmd_sweep(args) -> int:
     """``sweep SPEC.toml`` runs a sweep; ``sweep report RESULTS`` plots one."""
-    from .sweep import cli_report, cli_run
+    from ..sweep import cli_report, cli_run
     if args.target == "report":
         if not args.results:
             raise InputError("sweep report", "RESULTS", "give a results file or sweep folder")
@@ -139,7 +139,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_profiles(args) -> int:
-    from .profiles import load_profile, profile_from_spec, profile_stats, shipped_names, write_profile
+    from ..model.profiles import load_profile, profile_from_spec, profile_stats, shipped_names, write_profile
     if args.action == "list":
         rows = []
         for name in shipped_names():
@@ -170,7 +170,7 @@ def cmd_profiles(args) -> int:
 
 
 def cmd_warm(args) -> int:
-    from .warm import warm
+    from ..runtime.warm import warm
     summary = warm(jobs=args.jobs)
     if args.json:
         _print_json(summary)
@@ -245,8 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_runtime_commands(sub) -> None:
-    """Real-time roles, launcher, dashboard, report (teleop_net.runtime_cli)."""
-    from . import certs, conduct_cli, runtime_cli
+    """Real-time roles, launcher, dashboard, report (teleop_net.cli.runtime)."""
+    from ..net import certs
+    from . import conduct as conduct_cli, runtime as runtime_cli
     runtime_cli.add_commands(sub, _add_experiment_flags)
     conduct_cli.add_commands(sub)
     certs.add_commands(sub)
@@ -255,7 +256,7 @@ def _add_runtime_commands(sub) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from .warm import CompileProgress
+    from ..runtime.warm import CompileProgress
     try:
         with CompileProgress():
             return int(args.func(args) or 0)

@@ -128,7 +128,7 @@ class ControlListener:
         self.start_msg: dict = {}
 
     def __call__(self, data: bytes, _key: str) -> None:
-        from . import codec
+        from ..net import codec
         try:
             msg = codec.decode_control(data)
         except codec.DecodeError:

@@ -8,7 +8,7 @@ added for a tool that runs once per testbed. Output, in ``--out`` (default ``cer
     <role>.crt  <role>.key         # master, slave, link, router, dash (and --role extras)
 
 Each role certificate has ``CN=<role>`` (the identity the generated ACL policy matches,
-``teleop_net.acl``), the SANs given by ``--ip``/``--dns`` (checked by
+``teleop_net.net.acl``), the SANs given by ``--ip``/``--dns`` (checked by
 ``verify_name_on_connect``: peers connect to each other's IP locators, so give every host
 address), EKU serverAuth + clientAuth (a Zenoh peer is both TLS server and client) and is
 signed by the CA. Private keys are PKCS#8 PEM, mode 0600.
@@ -25,7 +25,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
 
 CERT_ROLES = ("master", "slave", "link", "router", "dash")
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,62}\Z")

@@ -14,7 +14,7 @@ A run is *faithful* when, for each side (master, slave):
 The tolerances are the site's ``[realtime]`` table (:class:`teleop_net.config.RealtimeConf`,
 defaults stated there). A run beyond any of them has ``ok`` false and one line saying why
 (``fidelity.reason``); ``teleop-net run`` exits 3. The calibration is a bare
-:class:`~teleop_net.rtloop.DeadlineLoop` (no kernel, no transport) run for 1 s just before
+:class:`~teleop_net.runtime.rtloop.DeadlineLoop` (no kernel, no transport) run for 1 s just before
 the roles start, with the roles' scheduling: it tells a machine that cannot hold 1 kHz
 apart from a run that disturbed itself.
 """

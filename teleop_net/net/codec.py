@@ -48,7 +48,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from .kernels.layout import PK_SEQ, PK_TSEND, PK_WIDTH, ROLE_MASTER, ROLE_SLAVE
+from ..kernels.layout import PK_SEQ, PK_TSEND, PK_WIDTH, ROLE_MASTER, ROLE_SLAVE
 
 SCHEMA_VERSION = 1
 

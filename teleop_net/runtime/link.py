@@ -7,8 +7,8 @@ run time, as in the lockstep simulator) plus netem's jitter, loss, duplication,
 reordering, corruption, rate and limit. Each surviving copy is then
 
 * forwarded at once on ``.../m2s/ahead`` / ``.../s2m/ahead`` with its due instant
-  (:func:`teleop_net.codec.encode_ahead`); the receiving node holds it until its own loop
-  reaches that instant (:mod:`teleop_net.node`), so the delay the controllers see is the
+  (:func:`teleop_net.net.codec.encode_ahead`); the receiving node holds it until its own loop
+  reaches that instant (:mod:`teleop_net.runtime.node`), so the delay the controllers see is the
   planned one to the tick, whatever the link's or the transport's scheduling, as long as
   the copy reaches the receiver before it is due (else the receiver counts it late);
 * published again on ``.../m2s/rx`` / ``.../s2m/rx`` when due (the link's own release
@@ -42,10 +42,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import codec
+from ..net import codec
 from .chunks import ChunkWriter, merge_chunks
-from .kernels import delayline as dlk
-from .profiles import Profile, profile_arrays
+from ..kernels import delayline as dlk
+from ..model.profiles import Profile, profile_arrays
 from .rtloop import ControlListener, log, try_sched_fifo
 
 LINK_LOG_DTYPE = np.dtype([
@@ -228,7 +228,7 @@ def warm_policy(profile: Profile, netem, seed: int) -> None:
 
 def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dict:
     """Run the link until the run's duration (plus the longest delay) has passed."""
-    from . import transport
+    from ..net import transport
 
     t_prof, T1, T2 = profile_arrays(profile)
     nm = dlk.make_netem_params() if netem is None else netem.to_params()
@@ -353,7 +353,7 @@ def _join_instant(opts: LinkOptions) -> float:
 
 
 def codec_width() -> int:
-    from .kernels.layout import PK_WIDTH
+    from ..kernels.layout import PK_WIDTH
     return PK_WIDTH
 
 

@@ -30,7 +30,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
 
 ENTRY = "launcher.json"
 LATEST = "latest"
@@ -272,7 +272,7 @@ def resolve_live(runs_dir=DEFAULT_RUNS_DIR, run_id: str | None = None) -> tuple[
 def site_of(e: RunEntry):
     """The site to open a session for the run of ``e`` (its file, else the embedded
     default, with the entry's run id)."""
-    from . import config
+    from .. import config
     if e.site is not None:
         if not Path(e.site).is_file():
             raise InputError(e.path, "site", f"{e.site}: the run's site file is gone")
@@ -318,7 +318,7 @@ def attach_site(site_file=None, run_id: str | None = None, runs_dir=DEFAULT_RUNS
     with that run id (roles started by hand with the default site). :class:`InputError`
     (one line) when no live run is found.
     """
-    from . import config
+    from .. import config
     if site_file is not None:
         site = config.load_site(site_file)
         if run_id is not None:

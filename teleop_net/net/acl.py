@@ -48,7 +48,7 @@ import json
 import tomllib
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
 
 _ROLE_SUBJECTS = ("master", "slave", "link", "dash", "router")
 _ALL_MSGS = ["put", "delete", "declare_subscriber", "declare_queryable", "query", "reply",
@@ -57,7 +57,7 @@ _ALL_MSGS = ["put", "delete", "declare_subscriber", "declare_queryable", "query"
 
 def acl_policy(site) -> dict:
     """The ``access_control`` config (a dict, zenoh 1.x schema) for ``site``'s run."""
-    from .config import role_credentials
+    from ..config import role_credentials
     from .transport import Keys
 
     k = Keys.of(site)

@@ -141,10 +141,10 @@ class NetemSpec:
         )
 
     def load_profile(self):
-        """The delay profile (:class:`teleop_net.profiles.Profile`) or None."""
+        """The delay profile (:class:`teleop_net.model.profiles.Profile`) or None."""
         if self.profile is None:
             return None
-        from teleop_net.profiles import profile_from_spec
+        from teleop_net.model.profiles import profile_from_spec
         return profile_from_spec(self.profile)
 
     def describe(self) -> str:

@@ -18,8 +18,8 @@ import math
 
 import numpy as np
 
-from .kernels.layout import REC_WIDTH
-from .pages import mapped
+from ..kernels.layout import REC_WIDTH
+from ..observe.pages import mapped
 
 CONTACT_THRESHOLD_NM = 0.005  # tau_e above this counts as "in contact" [N m]
 
@@ -52,7 +52,7 @@ def operator_reference(scenario: int, n: int, dt: float, hp: np.ndarray | None =
     to the last bit or one ulp (numpy's ``sin``, the kernel's FMA contraction;
     tests/test_metrics.py).
     ``hp``: human parameters (default ``make_human_params(scenario)``)."""
-    from .kernels.operator import (
+    from ..kernels.operator import (
         HP_AMP, HP_FREQ, HP_PHASE, HP_Q_HOME, HP_Q_PUSH, HP_SCENARIO, HP_T_MOVE, HP_T_OFF,
         HP_T_ON, HP_T_RAMP, SCENARIO_CONTACT, make_human_params,
     )
@@ -138,7 +138,7 @@ def load_kernels() -> None:
     """Load (or compile) the jitted pass of :func:`compute_metrics` now, on empty input:
     :func:`teleop_net.sim.run_experiment` does it beside the simulation kernel, so the
     metrics do not pay for it after the run."""
-    from .kernels import stats as ks
+    from ..kernels import stats as ks
     e = np.empty((0, REC_WIDTH))
     ks.rec_stats(e, e, np.empty((3, 0)), True, 1e-3, CONTACT_THRESHOLD_NM, *ks.make_stats(0))
     ks.top_values(np.zeros(1), 1)
@@ -159,7 +159,7 @@ def compute_metrics(rec_m: np.ndarray, rec_s: np.ndarray, delays: np.ndarray | N
     q_ref : ndarray (>= n, 3), optional
         The operator's reference at the ticks (:func:`operator_reference`) [rad].
     """
-    from .kernels import stats as ks
+    from ..kernels import stats as ks
 
     n = min(len(rec_m), len(rec_s))
     m = _plain(rec_m, n)

@@ -4,10 +4,10 @@ The roles (``teleop-net link|slave|master``) run in other processes, containers 
 with the same site and run id and write their recordings into one shared folder; the
 conductor waits for their liveliness tokens, sends the common start, waits until every
 token is gone, merges the folder into metrics and writes ``<out>/summary.json``
-(:func:`teleop_net.launcher.conduct`). Exit status 0 iff the run is ok, 1 if not, 2 on
+(:func:`teleop_net.runtime.launcher.conduct`). Exit status 0 iff the run is ok, 1 if not, 2 on
 bad input (as every subcommand). Used by the ``conductor`` service of
 ``docker/compose.yaml``. The run is registered like a launcher's (``<out>/launcher.json``,
-``<out>/../latest``: :mod:`teleop_net.runs`), so ``teleop-net dash`` on the same host
+``<out>/../latest``: :mod:`teleop_net.runtime.runs`), so ``teleop-net dash`` on the same host
 attaches with no flags.
 """
 
@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
 
 ROLE_FILES_WAIT_S = 10.0
 
@@ -36,20 +36,20 @@ def _wait_role_summaries(run_dir: Path, roles, timeout_s: float) -> list[str]:
 
 
 def cmd_conduct(args) -> int:
-    from . import launcher
-    from .runtime_cli import _experiment, _site
+    from ..runtime import launcher
+    from .runtime import _experiment, _site
 
     site = _site(args)
     exp = _experiment(site)            # validates controller/profile/scenario before waiting
     netem = site.link.netem
     if netem:
-        from .netem import parse_netem
+        from ..model.netem import parse_netem
         parse_netem(netem, where="--netem / [link] netem")
     run_dir = Path(args.out) if args.out else Path(site.record_dir) / site.run_id
     run_dir.mkdir(parents=True, exist_ok=True)
     if args.alive_timeout <= 0:
         raise InputError("--alive-timeout", str(args.alive_timeout), "must be > 0 seconds")
-    from . import runs
+    from ..runtime import runs
     entry = runs.register(run_dir, site, args.site, by="conduct")   # for `teleop-net dash`
     print(runs.attach_hint(entry), file=sys.stderr)
     try:
@@ -65,7 +65,7 @@ def cmd_conduct(args) -> int:
         # merged too early (files still being written when the tokens went): merge again
         summary.update(launcher.merge_run(run_dir, exp, site, netem))
     summary["roles_missing"] = missing
-    from .fidelity import verdict
+    from ..runtime.fidelity import verdict
     summary["completed"] = bool(not summary.get("interrupted") and "metrics" in summary
                                 and not missing)
     summary["fidelity"] = verdict(summary.get("roles"), site.realtime)
@@ -82,7 +82,7 @@ def cmd_conduct(args) -> int:
               + "".join(f"\n  {k} = {m[k]}" for k in keys if k in m)
               + (f"\n  missing role summaries: {', '.join(missing)}" if missing else ""),
               file=sys.stderr)
-    from .runtime_cli import run_exit_status
+    from .runtime import run_exit_status
     return run_exit_status(summary)
 
 
@@ -108,8 +108,8 @@ def add_commands(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m teleop_net.conduct_cli conduct ...`` = ``teleop-net conduct ...``."""
-    from .cli import main as cli_main
+    """``python -m teleop_net.cli.conduct conduct ...`` = ``teleop-net conduct ...``."""
+    from .commands import main as cli_main
     return cli_main(argv)
 
 

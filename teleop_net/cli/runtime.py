@@ -10,11 +10,11 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
 
 
 def _site(args):
-    from . import config
+    from .. import config
     site = config.load_site(args.site) if args.site else config.default_site()
     exp = {"controller": getattr(args, "controller", None), "profile": getattr(args, "profile", None),
            "scenario": getattr(args, "scenario", None), "seed": getattr(args, "seed", None)}
@@ -23,10 +23,10 @@ def _site(args):
             d = float(args.duration)
         except ValueError:
             raise InputError("--duration", str(args.duration), "is not a number of seconds") from None
-        from .limits import check_duration
+        from ..limits import check_duration
         exp["duration_s"] = check_duration(d, "--duration", str(args.duration))
     if getattr(args, "seed", None) is not None:
-        from .limits import check_seed
+        from ..limits import check_seed
         check_seed(args.seed, "--seed")
     exp = {k: v for k, v in exp.items() if v is not None}
     netem = getattr(args, "netem", None)
@@ -35,17 +35,17 @@ def _site(args):
 
 
 def _experiment(site):
-    from .sim import make_experiment
+    from ..sim import make_experiment
     e = site.experiment
     return make_experiment(e.controller, e.profile, e.scenario, e.duration_s, e.seed)
 
 
 def link_netem(site):
-    """The link's :class:`~teleop_net.netem.NetemSpec` (None: pure profile replay): the
+    """The link's :class:`~teleop_net.model.netem.NetemSpec` (None: pure profile replay): the
     site's ``[link] netem`` with its ``[link] order``; an ``order`` word in the netem string
     itself wins."""
     from dataclasses import replace
-    from .netem import NetemSpec, parse_netem
+    from ..model.netem import NetemSpec, parse_netem
     text = site.link.netem
     netem = parse_netem(text, where="--netem / [link] netem") if text else None
     if text and "order" in text.lower().split():
@@ -60,7 +60,7 @@ def _out_dir(args, site) -> Path:
 
 
 def cmd_role(args) -> int:
-    from .node import NodeOptions, run_node
+    from ..runtime.node import NodeOptions, run_node
     site = _site(args)
     exp = _experiment(site)
     opts = NodeOptions(out_dir=_out_dir(args, site), sched_fifo=site.realtime.sched_fifo and not args.no_fifo,
@@ -68,7 +68,7 @@ def cmd_role(args) -> int:
                        watchdog_s=(args.watchdog_ms if args.watchdog_ms is not None else 100.0) * 1e-3)
     summary = run_node(args.command, site, exp, opts)
     if args.json:
-        from .cli import _print_json
+        from .commands import _print_json
         _print_json(summary)
     return 0
 
@@ -76,9 +76,9 @@ def cmd_role(args) -> int:
 def bridge_rules(args, site, profile=None):
     """The bridge's rules: each ``--bridge`` (with ``--profile``/``--netem``, or the site's
     profile and ``[link]`` netem), then the site's ``[[bridge]]`` tables; loops refused."""
-    from .bridge import BridgeRule, check_rules, parse_rule
-    from .netem import parse_netem
-    from .profiles import profile_from_spec
+    from ..runtime.bridge import BridgeRule, check_rules, parse_rule
+    from ..model.netem import parse_netem
+    from ..model.profiles import profile_from_spec
     rules = []
     for text in args.bridge or ():
         src, dst = parse_rule(text, "--bridge")
@@ -98,7 +98,7 @@ def bridge_rules(args, site, profile=None):
 
 
 def cmd_bridge(args, site, profile=None) -> int:
-    from .bridge import run_bridge
+    from ..runtime.bridge import run_bridge
     rules = bridge_rules(args, site, profile)
     seed = site.experiment.seed if args.seed is None else args.seed
     duration = None if args.duration is None else site.experiment.duration_s
@@ -106,7 +106,7 @@ def cmd_bridge(args, site, profile=None) -> int:
                          sched_fifo=site.realtime.sched_fifo and not args.no_fifo,
                          priority=min(99, site.realtime.priority + 5))
     if args.json:
-        from .cli import _print_json
+        from .commands import _print_json
         _print_json(summary)
     else:
         for r in summary["rules"]:
@@ -117,8 +117,8 @@ def cmd_bridge(args, site, profile=None) -> int:
 
 
 def cmd_link(args) -> int:
-    from .link import LinkOptions, run_link
-    from .profiles import profile_from_spec
+    from ..runtime.link import LinkOptions, run_link
+    from ..model.profiles import profile_from_spec
     if args.bridge:   # --profile: any profile spec (generators too), for the --bridge rules
         profile, args.profile = args.profile, None
         return cmd_bridge(args, _site(args), profile)
@@ -135,13 +135,13 @@ def cmd_link(args) -> int:
                        t_start_wall=args.t_start_wall)
     summary = run_link(site, prof, netem, int(seed), opts)
     if args.json:
-        from .cli import _print_json
+        from .commands import _print_json
         _print_json(summary)
     return 0
 
 
 def cmd_router(args) -> int:
-    from . import transport
+    from ..net import transport
     site = _site(args)
     try:
         transport.run_router(site)
@@ -151,19 +151,19 @@ def cmd_router(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .launcher import run_local
+    from ..runtime.launcher import run_local
     if args.duration is None:
         args.duration = "20"
     try:
         d = float(args.duration)
     except ValueError:
         raise InputError("--duration", args.duration, "is not a number of seconds") from None
-    from .limits import check_duration
+    from ..limits import check_duration
     check_duration(d, "--duration", args.duration)
     args.dash = not args.no_dash and not args.json and sys.stdout.isatty()
     summary = run_local(args)
     if args.json:
-        from .cli import _print_json
+        from .commands import _print_json
         _print_json(summary)
     else:
         _print_summary(summary)
@@ -183,10 +183,10 @@ def run_exit_status(summary: dict) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from .fidelity import calibrate
+    from ..runtime.fidelity import calibrate
     st = calibrate(float(args.seconds), args.spin_us * 1e-6, not args.no_fifo, args.priority)
     if args.json:
-        from .cli import _print_json
+        from .commands import _print_json
         _print_json(st)
     else:
         print(f"bare 1 kHz loop, {st['ticks']} ticks: misses {st['misses']} "
@@ -343,7 +343,8 @@ def add_commands(sub, add_experiment_flags) -> None:
 
 
 def cmd_dash(args) -> int:
-    from . import dashboard, runs
+    from ..observe import dashboard
+    from ..runtime import runs
     if args.until_telemetry is not None and not args.until_telemetry > 0:
         raise InputError("--until-telemetry", str(args.until_telemetry), "must be > 0 seconds")
     site, entry, others = runs.attach_site(args.site, args.run_id,
@@ -365,7 +366,7 @@ def cmd_dash(args) -> int:
     rep.update(run_id=site.run_id, endpoint=ep, registry=entry.path if entry else None,
                ok=not missing)
     if args.json:
-        from .cli import _print_json
+        from .commands import _print_json
         _print_json(rep)
     else:
         from rich.console import Console
@@ -377,16 +378,16 @@ def cmd_dash(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .report import make_report
+    from ..observe.report import make_report
     if args.run_dir is None:
-        from . import runs
+        from ..runtime import runs
         d, newer_live = runs.newest_run_dir(args.runs_dir or runs.DEFAULT_RUNS_DIR)
         args.run_dir = str(d)
         print(f"report: {d} (the newest run folder with recordings"
               + (f"; still running: {', '.join(e.run_id for e in newer_live)}" if newer_live else "")
               + ")", file=sys.stderr)
     if args.csv:
-        from .recording import export_csv
+        from ..observe.recording import export_csv
         for path in export_csv(args.run_dir, args.out):
             print(path)
     for path in make_report(args.run_dir, args.out):

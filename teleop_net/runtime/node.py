@@ -12,7 +12,7 @@ consumed at once and counted late (``rx_late``), with the delay error as this lo
 of the peer and of the link (tokens), a watchdog on the incoming stream, the safe state
 (no coupling torque, damping only) while either is gone, chunked recording.
 
-Everything that touches the network goes through :mod:`teleop_net.transport`.
+Everything that touches the network goes through :mod:`teleop_net.net.transport`.
 """
 
 from __future__ import annotations
@@ -26,19 +26,19 @@ from pathlib import Path
 
 import numpy as np
 
-from . import codec
+from ..net import codec
 from .chunks import CHUNK_TICKS, ChunkWriter, merge_chunks
-from .kernels.layout import (
+from ..kernels.layout import (
     CS_N_CAP, CS_N_CHAN_ACT, CS_N_REJECT, CS_N_SAT, CS_N_SIDE_ACT, CS_N_VIOL, CS_SAFE,
     PK_WIDTH, R_A, R_E, R_EC, R_NVIOL, R_ES, R_GC, R_GS, R_PC, R_PCS, R_PS, R_PSS, R_Q, R_RXAGE,
     R_TEST, R_TEXT, R_TAU, REC_WIDTH, ROLE_MASTER, ROLE_SLAVE,
 )
-from .kernels.side import side_tick
+from ..kernels.side import side_tick
 from .rtloop import ControlListener, DeadlineLoop, log, try_sched_fifo
-from .kernels import delayline as dlk
-from .kernels.layout import PK_SEQ, PK_TSEND
-from .sim import MAX_RX_PER_TICK as SIM_MAX_RX_PER_TICK
-from .sim import RELEASE_EPS, Experiment, make_sides
+from ..kernels import delayline as dlk
+from ..kernels.layout import PK_SEQ, PK_TSEND
+from ..sim import MAX_RX_PER_TICK as SIM_MAX_RX_PER_TICK
+from ..sim import RELEASE_EPS, Experiment, make_sides
 
 ROLES = {"master": ROLE_MASTER, "slave": ROLE_SLAVE}
 TELEMETRY_EVERY = 20      # ticks: 50 Hz
@@ -172,7 +172,7 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
         Controller, scenario, duration (the profile is the link's business).
     opts : NodeOptions
     """
-    from . import transport
+    from ..net import transport
 
     role_idx = ROLES[role]
     peer = "slave" if role == "master" else "master"

@@ -1,7 +1,7 @@
 """Zenoh transport: the only module that imports zenoh.
 
 Sessions come from a site config (:mod:`teleop_net.config`); everything here moves
-``bytes`` (meaning is :mod:`teleop_net.codec`'s). Key expressions (:class:`Keys`), with
+``bytes`` (meaning is :mod:`teleop_net.net.codec`'s). Key expressions (:class:`Keys`), with
 ``P = <key_prefix>/<run_id>`` (default ``teleop/default``)::
 
     P/m2s/tx             master -> link   (samples the master sends)
@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import zenoh
 
-from .config import SiteConfig, check_files, zenoh_config_json
-from .errors import InputError
+from ..config import SiteConfig, check_files, zenoh_config_json
+from ..errors import InputError
 
 MAX_PUT_PUBLISHERS = 1024    # keys of put_sample with their own declared publisher
 

@@ -1,7 +1,7 @@
 """``teleop-net report RUN_DIR``: PNG figures and a one-page ``summary.md`` of a run folder.
 
 Works alike for ``teleop-net run`` folders (``runs/<id>/``) and ``teleop-net sim --out``
-folders: both are read with :func:`teleop_net.recording.read_run`. The figures follow the
+folders: both are read with :func:`teleop_net.observe.recording.read_run`. The figures follow the
 seed's Figs. 5-18 (Sun, Naghdy, Du 2017, section 5):
 
 (a) ``position.png``: q_m, q_s per joint; the slave's position error e_ps = q_m(t-T1) - q_s
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 from .recording import read_run
 
 H_DEFAULT = 0.5      # envelope asymmetry H (26) when the config does not name one

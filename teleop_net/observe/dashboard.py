@@ -561,7 +561,7 @@ def make_layout(snap: Snapshot, width: int, height: int, now: float | None = Non
 
 def attach(sess, keys, snap: Snapshot) -> None:
     """Subscribe ``snap`` to the run's telemetry and liveliness (zenoh callback threads)."""
-    from . import codec
+    from ..net import codec
 
     def on_telemetry(data: bytes, key: str) -> None:
         role = key.rsplit("/", 1)[-1]
@@ -591,9 +591,9 @@ def run_dashboard_until(sess, keys, done_fn, duration_s: float | None = None,
 
     Parameters
     ----------
-    sess : teleop_net.transport.Session
+    sess : teleop_net.net.transport.Session
         An open session (the launcher's or :func:`run_dash`'s).
-    keys : teleop_net.transport.Keys
+    keys : teleop_net.net.transport.Keys
     done_fn : callable () -> bool
         Polled every ``poll_s`` seconds.
     duration_s : float, optional
@@ -631,9 +631,9 @@ def run_dash(site, refresh_hz: float = 10, done_fn=None) -> Snapshot:
 
     For a ``teleop-net run`` on this host the effective site it wrote,
     ``runs/<id>/site.toml`` (its own run id and hub port), is what
-    :func:`teleop_net.runs.attach_site` finds when no ``--site`` is given.
+    :func:`teleop_net.runtime.runs.attach_site` finds when no ``--site`` is given.
     """
-    from . import transport
+    from ..net import transport
     keys = transport.Keys.of(site)
     snap = Snapshot(base=keys.base)
     with transport.open_session(site, "dash") as sess:
@@ -649,7 +649,7 @@ def watch_until_telemetry(site, timeout_s: float, roles=ROLES, poll_s: float = 0
     """Subscribe like the dashboard, without a screen, until every role of ``roles`` has
     sent telemetry or ``timeout_s`` passed (``teleop-net dash --until-telemetry S``);
     returns the snapshot (see :func:`snapshot_report`)."""
-    from . import transport
+    from ..net import transport
     keys = transport.Keys.of(site)
     snap = Snapshot(base=keys.base)
     with transport.open_session(site, "dash") as sess:

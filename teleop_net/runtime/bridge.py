@@ -11,7 +11,7 @@ rate, limit. Each rule has its own profile, netem spec, random stream and delay 
   ``DST`` itself.
 * Payloads are opaque bytes, kept in a table beside the delay line (as the link's
   ``Direction.table``); the encoding and the attachment are republished unchanged.
-  ``corrupt`` flips one bit of the payload (:func:`teleop_net.codec.corrupt_bytes`).
+  ``corrupt`` flips one bit of the payload (:func:`teleop_net.net.codec.corrupt_bytes`).
 * Third-party traffic carries no send stamp the bridge could trust, so each sample is
   planned at its **arrival instant at the bridge** (its monotonic clock, seconds since the
   bridge started): the delay added is ``T(arrival)`` plus netem's; the delay a receiver
@@ -35,7 +35,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from .errors import InputError
+from ..errors import InputError
 
 RING_CAPACITY = 65536       # samples waiting in a rule's zenoh subscriber
 RATE_HZ_SIZING = 20000.0    # the delay line is sized for this many samples/s per rule
@@ -176,8 +176,8 @@ class BridgeLine:
 
     def __init__(self, rule: BridgeRule, idx: int, profile, netem, seed: int):
         import numpy as np
-        from .kernels import delayline as dlk
-        from .profiles import profile_arrays
+        from ..kernels import delayline as dlk
+        from ..model.profiles import profile_arrays
         self.rule, self.idx = rule, idx
         self.profile, self.netem = profile, netem
         self.prefix = literal_prefix(rule.src)
@@ -223,7 +223,7 @@ class BridgeLine:
                     for i in range(dlk.planned_rows(dl, dups)):
                         f = int(dl.plan[i, dlk.PL_FLAGS])
                         if f & dlk.FLAG_CORRUPT and not f & (dlk.FLAG_LOST | dlk.FLAG_OVERFLOW):
-                            from .codec import corrupt_bytes
+                            from ..net.codec import corrupt_bytes
                             corrupted = corrupt_bytes(data, int(dlk.rng_below(self.rng, 1 << 30)))
                             break
                 self.table[k] = [map_key(key, self.prefix, self.rule.dst), data, enc, att, n,
@@ -240,7 +240,7 @@ class BridgeLine:
             data = e[1]
             if self.out_flags[i] & dlk.FLAG_CORRUPT:
                 if e[5] is None:
-                    from .codec import corrupt_bytes
+                    from ..net.codec import corrupt_bytes
                     e[5] = corrupt_bytes(data, int(dlk.rng_below(self.rng, 1 << 30)))
                 data = e[5]
             put(e[0], data, e[2], e[3])
@@ -280,7 +280,7 @@ def run_bridge(site, rules: list[tuple[BridgeRule, object, object]], seed: int,
     """Run the rules (``(rule, Profile, NetemSpec | None)``) until ``duration_s`` (None:
     until SIGINT/SIGTERM or ``stop``), then release what is still in flight (its delays
     are kept) and return the summary."""
-    from . import transport
+    from ..net import transport
     from .link import warm_policy
     from .rtloop import log
 

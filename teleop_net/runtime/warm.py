@@ -32,8 +32,8 @@ PROGRESS_PREFIX = "compiling kernels, first run on this machine"
 
 def _jitted_modules() -> list[str]:
     """Names of the package's modules that define kernels (the files :mod:`jit` hashes)."""
-    from . import jit
-    pkg = Path(__file__).resolve().parent
+    from .. import jit
+    pkg = Path(__file__).resolve().parents[1]
     return [".".join(("teleop_net", *p.relative_to(pkg).with_suffix("").parts))
             for p in jit.jitted_sources() if p.name != "jit.py"]
 
@@ -153,7 +153,7 @@ class CompileProgress:
         with target.lock:
             if target.t0 is None or target.depth:
                 return
-            from . import jit
+            from .. import jit
             if target.tty:
                 target.stream.write("\r\033[K")
             target.stream.write(f"compiled {len(target.done)} kernels in "
@@ -171,8 +171,8 @@ class CompileProgress:
 
 
 def _warm_sim() -> None:
-    from .sim import make_experiment, run_experiment
-    from .netem import parse_netem
+    from ..sim import make_experiment, run_experiment
+    from ..model.netem import parse_netem
     run_experiment(make_experiment("proposed", "constant_200ms", "contact", 0.01))
     # netem's random draws (jitter, loss, duplicate, corrupt, reorder) are their own kernels
     run_experiment(make_experiment("proposed", "constant_200ms", "free", 0.01, netem=parse_netem(
@@ -182,7 +182,7 @@ def _warm_sim() -> None:
 
 def _warm_node() -> None:
     from .node import warm_up
-    from .sim import make_experiment
+    from ..sim import make_experiment
     exp = make_experiment("proposed", "constant_200ms", "contact", 0.01)
     warm_up(0, exp)
     warm_up(1, exp)
@@ -190,13 +190,13 @@ def _warm_node() -> None:
 
 def _warm_link() -> None:
     from .link import warm_policy
-    from .profiles import load_profile
+    from ..model.profiles import load_profile
     warm_policy(load_profile("constant_200ms"), None, 0)
 
 
 def _warm_profiles() -> None:
     import numpy as np
-    from .profiles import interp_delay, profile_delay_at
+    from ..model.profiles import interp_delay, profile_delay_at
     t = np.array([0.0, 1.0])
     d = np.array([0.1, 0.2])
     interp_delay(t, d, 0.5)
@@ -205,9 +205,9 @@ def _warm_profiles() -> None:
 
 def _warm_metrics() -> None:
     import numpy as np
-    from .kernels.layout import REC_WIDTH
-    from .kernels.operator import SCENARIO_FREE
-    from .metrics import compute_metrics, operator_reference
+    from ..kernels.layout import REC_WIDTH
+    from ..kernels.operator import SCENARIO_FREE
+    from ..model.metrics import compute_metrics, operator_reference
     rec = np.zeros((64, REC_WIDTH))
     compute_metrics(rec, rec.copy(), np.full((64, 2), 0.2), 1e-3,
                     operator_reference(SCENARIO_FREE, 64, 1e-3))
@@ -223,15 +223,15 @@ STEPS = MODEL_STEPS + OTHER_STEPS
 
 
 def _cache_is_empty() -> bool:
-    from . import jit
+    from .. import jit
     d = jit.cache_dir()
     return not os.path.isdir(d) or not any(n.endswith(".nbi") for n in os.listdir(d))
 
 
 def _start_helper():
-    """``python -m teleop_net.warm --other`` in the background (None if it cannot start)."""
+    """``python -m teleop_net.runtime.warm --other`` in the background (None if it cannot start)."""
     try:
-        return subprocess.Popen([sys.executable, "-m", "teleop_net.warm", "--other"],
+        return subprocess.Popen([sys.executable, "-m", "teleop_net.runtime.warm", "--other"],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                 text=True)
     except OSError:
@@ -257,7 +257,7 @@ def warm(stream=None, jobs: int = 2) -> dict:
             step()
         mine = set((prog._outer or prog).names) if prog.compiled else set()
         prog.finish()
-    from . import jit
+    from .. import jit
     return {"compiled": len(mine | helper_names), "compiled_by_helper": len(helper_names),
             "kernels": count_kernels(), "seconds": round(time.monotonic() - t0, 3),
             "cache_dir": jit.cache_dir()}

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError
-from .kernels import layout as L
+from ..errors import InputError
+from ..kernels import layout as L
 
 # user-facing parameter name -> (CP index, default, description)
 _COMMON = {
