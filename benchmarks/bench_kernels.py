@@ -25,7 +25,7 @@ import numpy as np
 def _loops():
     from teleop_net.jit import njit
     from teleop_net.kernels import delayline as dlk
-    from teleop_net.kernels.operator import force_observer_step
+    from teleop_net.kernels.force_observer import force_observer_step
     from teleop_net.kernels.plant import plant_step
     from teleop_net.kernels.ppc import performance_bound, ppc_slope_limit
 
@@ -121,7 +121,7 @@ def main(argv=None) -> dict:
         CP_A0, CP_AINF, CP_D_PPC, CP_EXT_KIND, CP_FO_GAIN, CP_H_PPC, CP_L_PPC, CP_N_SUB,
         CP_PPC_GMAX, CP_X_CLIP, PK_WIDTH, R_Q, R_QD, R_T, R_TAU,
     )
-    from teleop_net.kernels.operator import make_force_observer_state
+    from teleop_net.kernels.force_observer import make_force_observer_state
     from teleop_net.kernels.plant import make_plant_work
     from teleop_net.model.profiles import profile_arrays
 

@@ -29,8 +29,9 @@ from .kernels import delayline as dlk
 from .kernels.layout import PK_SEQ, PK_WIDTH, REC_WIDTH, ROLE_MASTER, ROLE_SLAVE
 from .kernels.operator import (
     EXT_HUMAN, EXT_NONE, EXT_WALL, HP_Q_HOME, SCENARIO_CONTACT, SCENARIO_FREE,
-    make_force_observer_state, make_human_params, make_wall_params,
+    make_human_params, make_wall_params,
 )
+from .kernels.force_observer import make_force_observer_state
 from .kernels.side import SideParams, make_side_state, side_tick
 from .limits import DT, check_duration, check_seed  # DT: the seed's 1 kHz control loop
 from .model.metrics import compute_metrics, operator_reference
@@ -119,8 +120,7 @@ def _mark_corrupt(rx, n, flags):
             rx[i, PK_SEQ] = math.nan
 
 
-# Ticks per lockstep chunk at most (see _lockstep). 16, 32, 64, 128 and 256 were priced
-# side by side; 64 was the fastest, the others within 2-4 % of it (BENCHMARKS.md).
+# Ticks per lockstep chunk at most (see _lockstep): the fastest size measured (BENCHMARKS.md).
 LOCKSTEP_CHUNK_MAX = 64
 
 

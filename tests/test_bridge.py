@@ -256,7 +256,7 @@ def test_bridge_replays_a_sharply_varying_profile(tmp_path):
     """sharp_varying (1-3 s, slopes up to 1.5 s/s) with 'order reorder' (no fifo hold on a
     step down): each sample's delay is T1 at its arrival at the bridge, i.e. at its send
     instant plus the first transport leg (~0.1-0.3 ms here), from the bridge's start."""
-    from teleop_net.model.profiles import interp_delay, profile_from_spec
+    from teleop_net.model.profiles import profile_from_spec
     site_file, ep = _site_file(tmp_path)
     n = 2000                                         # 4 s at 500 Hz
     summary, rows = _run(tmp_path, site_file, ep, n, ["--bridge", "demo/**=>delayed/", "--profile",
@@ -265,7 +265,7 @@ def test_bridge_replays_a_sharply_varying_profile(tmp_path):
     assert sorted(r[1] for r in rows) == list(range(n))
     p = profile_from_spec("sharp_varying")
     t_send = np.array([r[6] for r in rows]) - summary["t_start_wall"]
-    want = np.array([interp_delay(p.t, p.T1, t) for t in t_send])
+    want = p.T1_at(np.asarray(t_send))
     err = (np.array([r[2] for r in rows]) - want) * 1e3
     q = np.percentile(np.abs(err), [50, 99])
     print(f"sharp_varying: |delay - T1(send)| p50 {q[0]:.3f} ms, p99 {q[1]:.3f} ms, "

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from teleop_net.kernels import delayline as D
-from teleop_net.model.profiles import interp_delay, load_profile, profile_arrays, steps
+from teleop_net.model.profiles import load_profile, profile_arrays, steps
 
 
 def buffers(n=4096, w=1):
@@ -51,7 +51,7 @@ def test_zero_jitter_release_is_send_plus_delay():
     p = load_profile("slow_varying")
     t, T1, _ = profile_arrays(p)
     nm = D.make_netem_params()
-    sends = stream(lambda s: interp_delay(t, T1, s), n=3000)
+    sends = stream(lambda s: float(np.interp(s, t, T1)), n=3000)
     dl, got = run(nm, sends)
     rel = {s: r for s, r, _, _ in got}
     expect = np.maximum.accumulate(np.array([s + d for s, _, d, _ in sends]))
@@ -65,7 +65,7 @@ def test_zero_jitter_release_is_send_plus_delay():
 def test_fifo_never_reorders_when_delay_falls_fast():
     p = falling_profile()
     nm = D.make_netem_params(order="fifo")
-    dl, got = run(nm, stream(lambda s: interp_delay(p.t, p.T1, s), n=3000))
+    dl, got = run(nm, stream(lambda s: float(np.interp(s, p.t, p.T1)), n=3000))
     seqs = [g[0] for g in got]
     rels = [g[1] for g in got]
     assert seqs == sorted(seqs) and len(seqs) == 3000
@@ -76,7 +76,7 @@ def test_fifo_never_reorders_when_delay_falls_fast():
 def test_reorder_policy_overtakes_and_counts():
     p = falling_profile()
     nm = D.make_netem_params(order="reorder")
-    sends = stream(lambda s: interp_delay(p.t, p.T1, s), n=3000)
+    sends = stream(lambda s: float(np.interp(s, p.t, p.T1)), n=3000)
     dl, got = run(nm, sends)
     seqs = [g[0] for g in got]
     assert sorted(seqs) == list(range(3000))  # each exactly once
@@ -430,7 +430,7 @@ def test_fifo_without_netem_stays_in_the_ring_lane():
     for k in range(8000):
         s = k * 1e-3
         D.delay_line_pop(dl, s, oseq, opay, orel, 4096, ofl)
-        D.delay_line_push(dl, s, k, row, interp_delay(t, T1, s), 0.0, nm, rng, ps)
+        D.delay_line_push(dl, s, k, row, float(np.interp(s, t, T1)), 0.0, nm, rng, ps)
         assert dl.meta[D.DLM_HEAP_N] == 0
     assert dl.meta[D.DLM_RING_N] == D.delay_line_len(dl) > 0
 

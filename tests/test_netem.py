@@ -82,7 +82,6 @@ def test_profile_and_seed():
     x = N.parse_netem("profile constant_asym seed 42")
     assert x.seed == 42 and x.load_profile().T2[0] == 0.7
     assert N.parse_netem("delay 1ms").load_profile() is None
-    assert N.with_seed(x, 7).seed == 7
 
 
 @pytest.mark.parametrize("spec,token,why", [
@@ -112,32 +111,6 @@ def test_errors_name_spec_token_and_reason(spec, token, why):
         N.parse_netem(spec, where="--netem")
     msg = str(ei.value)
     assert msg.startswith("--netem") and repr(spec) in msg and token in msg and why in msg, msg
-
-
-def test_mapping():
-    x = N.netem_from_mapping({"delay": "600ms", "jitter": 0.1, "jitter_corr": "25%", "distribution": "normal",
-                              "loss": 0.01, "duplicate": "0.1%", "rate": "1mbit", "limit": 2000,
-                              "order": "reorder", "seed": 3, "profile": "slow_varying"}, "site.toml [link.netem]")
-    assert x == N.parse_netem("delay 600ms 100ms 25% distribution normal loss 1% duplicate 0.1% rate 1mbit "
-                              "limit 2000 order reorder seed 3 profile slow_varying")
-    g = N.netem_from_mapping({"gemodel": ["1%", "10%", 0.7, "0.1%"]})
-    assert (g.ge_p, g.ge_r, g.ge_1h, g.ge_1k) == (0.01, 0.1, 0.7, 0.001)
-    s = N.netem_from_mapping({"spec": "delay 10ms", "loss": "2%"})
-    assert s.delay_s == 0.01 and s.loss_p == 0.02
-
-
-@pytest.mark.parametrize("d,what", [
-    ({"delay": "10"}, "delay"),
-    ({"bogus": 1}, "bogus"),
-    ({"loss": 5}, "loss"),          # a number is a fraction: 5 is out of range
-    ({"limit": "many"}, "limit"),
-    ({"loss_corr": "25%"}, "loss_corr"),
-    ({"order": True}, "order"),
-])
-def test_mapping_errors(d, what):
-    with pytest.raises(InputError) as ei:
-        N.netem_from_mapping(d, "sites/x.toml [netem]")
-    assert "sites/x.toml" in str(ei.value) and what in str(ei.value)
 
 
 pct = st.one_of(st.just(0.0), st.floats(1e-6, 1.0))

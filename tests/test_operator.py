@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import naive_plant as N
+from teleop_net.kernels import force_observer as FO
 from teleop_net.kernels import operator as O
 from teleop_net.kernels import plant as P
 from teleop_net.model.robots import make_plant_params
@@ -142,16 +143,16 @@ def test_contact_scenario_slave_reaches_and_presses_the_wall():
 
 def _observer_run(pp, hp, K_O, n_ticks):
     work = P.make_plant_work()
-    fw = O.make_force_observer_work()
+    fw = FO.make_force_observer_work()
     ext = np.empty(3)
     est = np.empty(3)
     x = np.zeros(6)
-    fo = O.make_force_observer_state(x, pp)
+    fo = FO.make_force_observer_state(x, pp)
     tau = np.zeros(3)
     true, obs = [], []
     for k in range(n_ticks):
         P.plant_step(k * DT, x, tau, pp, O.EXT_HUMAN, hp, DT, N_SUB, work, ext)
-        O.force_observer_step(fo, x, tau, pp, DT, K_O, est, fw)
+        FO.force_observer_step(fo, x, tau, pp, DT, K_O, est, fw)
         true.append(ext.copy())
         obs.append(est.copy())
     return np.array(true), np.array(obs)
@@ -164,17 +165,17 @@ def test_force_observer_converges_to_constant_external_torque():
     """
     pp = make_plant_params("phantom_omni")
     work = P.make_plant_work()
-    fw = O.make_force_observer_work()
+    fw = FO.make_force_observer_work()
     ext = np.empty(3)
     est = np.empty(3)
     x = np.array([0.1, 0.2, 0.1, 0.0, 0.0, 0.0])
     q0 = x[:3].copy()
-    fo = O.make_force_observer_state(x, pp)
+    fo = FO.make_force_observer_state(x, pp)
     d = np.array([0.03, -0.02, 0.015])  # N m
     for k in range(200):
         tau_m = -2.0 * (x[:3] - q0) - 0.02 * x[3:]  # a PD holding the arm
         P.plant_step(k * DT, x, tau_m + d, pp, O.EXT_NONE, ext, DT, N_SUB, work, ext)
-        O.force_observer_step(fo, x, tau_m, pp, DT, O.K_O_DEFAULT, est, fw)
+        FO.force_observer_step(fo, x, tau_m, pp, DT, FO.K_O_DEFAULT, est, fw)
         if k + 1 >= 50:
             assert np.all(np.abs(est - d) < 0.05 * np.abs(d)), (k, est)
     np.testing.assert_allclose(est, d, rtol=1e-3)
@@ -188,7 +189,7 @@ def test_force_observer_tracks_human_torque_in_free_motion():
     """
     pp = make_plant_params("phantom_omni")
     hp = O.make_human_params(O.SCENARIO_FREE)
-    for K_O, bound_true in [(O.K_O_DEFAULT, 0.10), (1000.0, 0.01)]:
+    for K_O, bound_true in [(FO.K_O_DEFAULT, 0.10), (1000.0, 0.01)]:
         true, obs = _observer_run(pp, hp, K_O, 8000)
         peak = np.abs(true).max()
         assert peak > 0.01  # N m: the operator really pushes
@@ -272,13 +273,13 @@ def test_force_observer_step_sc_equals_force_observer_step():
     pp = make_plant_params("phantom_omni")
     rng = np.random.default_rng(3)
     x = np.array([0.1, -0.2, 0.3, 0.0, 0.0, 0.0])
-    fo_a = O.make_force_observer_state(x, pp)
+    fo_a = FO.make_force_observer_state(x, pp)
     fo_b = fo_a.copy()
     est_a, est_b = np.zeros(3), np.zeros(3)
     for _ in range(200):
         x = x + rng.normal(scale=[1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2])
         tau = rng.normal(scale=0.05, size=3)
-        O.force_observer_step(fo_a, x, tau, pp, DT, O.K_O_DEFAULT, est_a, O.make_force_observer_work())
-        O.force_observer_step_sc(fo_b, x, np.sin(x[1]), np.cos(x[1]), np.sin(x[2]), np.cos(x[2]),
-                                 tau, pp, DT, O.K_O_DEFAULT, est_b)
+        FO.force_observer_step(fo_a, x, tau, pp, DT, FO.K_O_DEFAULT, est_a, FO.make_force_observer_work())
+        FO.force_observer_step_sc(fo_b, x, np.sin(x[1]), np.cos(x[1]), np.sin(x[2]), np.cos(x[2]),
+                                 tau, pp, DT, FO.K_O_DEFAULT, est_b)
         np.testing.assert_allclose(est_b, est_a, rtol=1e-12, atol=1e-15)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import naive_plant as N
+from teleop_net.kernels import fastmath as FM
 from teleop_net.kernels import operator as O
 from teleop_net.kernels import plant as P
 from teleop_net.model.robots import make_plant_params, plant_names
@@ -312,37 +313,37 @@ def test_hard_stop_holds_a_pushed_joint():
 
 
 def test_smooth_sign_is_tanh():
-    """The friction's tanh (plant.smooth_sign: -e/(e + 2) with the inline expm1) is
+    """The friction's tanh (fastmath.smooth_sign: -e/(e + 2) with the inline expm1) is
     numpy.tanh to 3 ulp everywhere (1 ulp for most arguments), odd, and saturates to
     exactly +-1 (no overflow at +-inf); NaN stays NaN."""
     x = np.concatenate([np.linspace(-40.0, 40.0, 40001), np.geomspace(1e-300, 1.0, 500),
                         -np.geomspace(1e-300, 1.0, 500), [0.0, -0.0, 19.9, 20.0, 20.1, 1e3,
                                                           -1e3, np.inf, -np.inf]])
-    got = np.array([P.smooth_sign(v) for v in x])
+    got = np.array([FM.smooth_sign(v) for v in x])
     ref = np.tanh(x)
     ulps = np.abs(got - ref) / np.spacing(np.abs(ref))
     assert ulps.max() <= 3.0
     assert np.mean(ulps <= 1.0) > 0.9
     np.testing.assert_array_equal(got[x > 20.0], 1.0)
     np.testing.assert_array_equal(got[x < -20.0], -1.0)
-    np.testing.assert_array_equal(np.array([P.smooth_sign(-v) for v in x]), -got)
-    assert math.isnan(P.smooth_sign(math.nan))
+    np.testing.assert_array_equal(np.array([FM.smooth_sign(-v) for v in x]), -got)
+    assert math.isnan(FM.smooth_sign(math.nan))
     # the friction's form tanh(k v / 2), k = 2 / v0: the same function of the product k v
     k = 2.0 / 0.05
     v = x[np.isfinite(x)] / k
-    got = np.array([P.smooth_sign_scaled(a, k) for a in v])
+    got = np.array([FM.smooth_sign_scaled(a, k) for a in v])
     ref = np.tanh((k * v) / 2.0)
     assert (np.abs(got - ref) / np.spacing(np.abs(ref))).max() <= 3.0
 
 
 def test_inline_expm1_matches_libm():
-    """plant.expm1_neg(y) = expm1(-y) to 1 ulp on its whole range [0, 40], including each
+    """fastmath.expm1_neg(y) = expm1(-y) to 1 ulp on its whole range [0, 40], including each
     Cody-Waite interval's ends (n ln2 +- ln2/2) and tiny y (relative accuracy kept)."""
     ln2 = math.log(2.0)
     y = np.concatenate([np.linspace(0.0, 40.0, 40001), np.geomspace(1e-300, 0.4, 2000),
                         (np.arange(1, 58) + 0.5) * ln2, (np.arange(1, 58) - 0.5) * ln2])
-    y = y[y <= P.TANH_ONE_BEYOND]
-    got = np.array([P.expm1_neg(v) for v in y])
+    y = y[y <= FM.TANH_ONE_BEYOND]
+    got = np.array([FM.expm1_neg(v) for v in y])
     ref = np.expm1(-y)
     ulps = np.abs(got - ref) / np.maximum(np.spacing(np.abs(ref)), 5e-324)
     assert ulps.max() <= 1.0
@@ -419,11 +420,11 @@ def test_sincos_shift_matches_libm():
     q0 = rng.uniform(-3.2, 3.2, 4000)
     d = np.concatenate([rng.uniform(-1e-3, 1e-3, 1000), rng.uniform(-0.1, 0.1, 2000),
                         rng.uniform(-1.0, 1.0, 1000)])
-    d[:40] = P.SHIFT_SHORT_MAX * np.array([1.0, -1.0, 1.0 + 1e-15, -1.0 - 1e-15] * 10)
-    d[40:80] = P.SHIFT_SERIES_MAX * np.array([1.0, -1.0, 1.0 + 1e-15, -1.0 - 1e-15] * 10)
+    d[:40] = FM.SHIFT_SHORT_MAX * np.array([1.0, -1.0, 1.0 + 1e-15, -1.0 - 1e-15] * 10)
+    d[40:80] = FM.SHIFT_SERIES_MAX * np.array([1.0, -1.0, 1.0 + 1e-15, -1.0 - 1e-15] * 10)
     worst = 0.0
     for a, b in zip(q0, d):
-        s, c = P.sincos_shift(np.sin(a), np.cos(a), a, b)
+        s, c = FM.sincos_shift(np.sin(a), np.cos(a), a, b)
         # the argument a + b of the direct form is itself rounded (half an ulp of |a + b|)
         tol = 2.3e-16 + 0.5 * np.spacing(abs(a + b))
         worst = max(worst, abs(s - np.sin(a + b)) / tol, abs(c - np.cos(a + b)) / tol)
@@ -505,7 +506,7 @@ def test_lockstep_matches_previous_implementation_over_a_short_horizon():
 
 
 def test_float_bit_casts_equal_numpy_views():
-    """plant.f64_bits / f64_from_bits (the LLVM bitcasts behind expm1_neg's 2^-n) are
+    """fastmath.f64_bits / f64_from_bits (the LLVM bitcasts behind expm1_neg's 2^-n) are
     numpy's int64/float64 views of the same 8 bytes, both ways, for ordinary, subnormal,
     signed-zero and infinite values."""
     from numba import njit as _njit
@@ -513,12 +514,12 @@ def test_float_bit_casts_equal_numpy_views():
     @_njit
     def to_bits(a, out):
         for i in range(a.shape[0]):
-            out[i] = P.f64_bits(a[i])
+            out[i] = FM.f64_bits(a[i])
 
     @_njit
     def from_bits(b, out):
         for i in range(b.shape[0]):
-            out[i] = P.f64_from_bits(b[i])
+            out[i] = FM.f64_from_bits(b[i])
 
     rng = np.random.default_rng(7)
     a = np.concatenate([rng.normal(0.0, 1e3, 1000), [0.0, -0.0, 5e-324, -2.5e-310, np.inf,

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from teleop_net.kernels import delayline as D
 from teleop_net.model import profiles as P
 from teleop_net.errors import InputError
 
@@ -14,23 +15,27 @@ def rate(t, d):
     return np.diff(d) / np.diff(t)
 
 
-def test_interp_matches_numpy_on_random_points():
+_NM = D.make_netem_params()   # no constant delay: base_delay_at is the profile alone
+
+
+def test_profile_lookup_matches_numpy_on_random_points():
+    """The look-up the sim and the link use (delay line's base_delay_at) is numpy.interp."""
     rng = np.random.default_rng(1)
     t = np.cumsum(rng.uniform(0.001, 0.5, 200))
     d = rng.uniform(0, 3, 200)
     q = np.concatenate([rng.uniform(t[0] - 5, t[-1] + 5, 2000), t, [t[0], t[-1]]])
-    got = np.array([P.interp_delay(t, d, x) for x in q])
+    got = np.array([D.base_delay_at(_NM, t, d, x) for x in q])
     np.testing.assert_allclose(got, np.interp(q, t, d), rtol=0, atol=1e-12)
-    assert P.profile_delay_at(t, d, t[-1] + 100) == d[-1]
-    assert P.interp_delay(np.array([1.0]), np.array([0.3]), 5.0) == 0.3
+    assert D.base_delay_at(_NM, t, d, t[-1] + 100) == d[-1]
+    assert D.base_delay_at(_NM, np.array([1.0]), np.array([0.3]), 5.0) == 0.3
 
 
 @settings(max_examples=50, deadline=None)
 @given(st.lists(st.floats(0.001, 10.0), min_size=1, max_size=30), st.floats(-20, 200), st.integers(0, 10**6))
-def test_interp_property(steps, x, seed):
+def test_profile_lookup_property(steps, x, seed):
     t = np.cumsum(np.array(steps))
     d = np.random.default_rng(seed).uniform(0, 2, t.size)
-    assert abs(P.interp_delay(t, d, x) - np.interp(x, t, d)) <= 1e-12
+    assert abs(D.base_delay_at(_NM, t, d, x) - np.interp(x, t, d)) <= 1e-12
 
 
 @pytest.mark.parametrize("name", ["slow_varying", "sharp_varying", "constant_200ms", "constant_600ms", "constant_asym"])
@@ -122,7 +127,7 @@ def test_single_row_is_constant_and_comments_ok(tmp_path):
     f = tmp_path / "one.csv"
     f.write_text("# a comment\nt_s,T1_s,T2_s\n\n5,0.3,0.4\n")
     p = P.load_profile(f)
-    assert P.interp_delay(p.t, p.T1, -10.0) == 0.3 and P.interp_delay(p.t, p.T2, 1e6) == 0.4
+    assert p.T1_at(-10.0) == 0.3 and p.T2_at(1e6) == 0.4
 
 
 @pytest.mark.parametrize("name", ["slow_varying", "sharp_varying", "constant_asym"])
@@ -169,7 +174,7 @@ def test_write_read_roundtrip(tmp_path):
 
 def test_constant_generator():
     p = P.constant(0.5, 0.7, 30)
-    assert P.interp_delay(p.t, p.T1, 12.3) == 0.5 and P.interp_delay(p.t, p.T2, 99) == 0.7
+    assert p.T1_at(12.3) == 0.5 and p.T2_at(99) == 0.7
 
 
 def test_sine_generator():
@@ -201,9 +206,9 @@ def test_random_walk_deterministic_and_seeded():
 
 def test_steps_generator():
     p = P.steps(T1=(0.2, 0.8), T2=(0.5,), hold=5, ramp=0.01, duration=20)
-    assert P.interp_delay(p.t, p.T1, 2.0) == 0.2
-    assert P.interp_delay(p.t, p.T1, 7.0) == pytest.approx(0.8)
-    assert P.interp_delay(p.t, p.T1, 12.0) == pytest.approx(0.2)
+    assert p.T1_at(2.0) == 0.2
+    assert p.T1_at(7.0) == pytest.approx(0.8)
+    assert p.T1_at(12.0) == pytest.approx(0.2)
     assert rate(p.t, p.T1).min() < -1  # the fall 0.8 -> 0.2 in 10 ms
     assert np.all(p.T2 == 0.5)
 

@@ -10,7 +10,7 @@ with optional sigma-modification leakage.
 
 from __future__ import annotations
 
-from ..jit import model_helper, njit
+from ..jit import model_helper
 from .layout import N_MF
 
 

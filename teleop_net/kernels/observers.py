@@ -15,7 +15,7 @@ All per joint on scalars; the caller sums over joints (observers watch the power
 
 from __future__ import annotations
 
-from ..jit import model_helper, njit
+from ..jit import model_helper
 
 
 @model_helper

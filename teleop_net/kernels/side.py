@@ -43,7 +43,7 @@ from .observers import (
     passivity_gain_channel_master, passivity_gain_channel_slave, passivity_gain_master,
     passivity_gain_slave, power_observer_channel_master0, power_observer_channel_slave0,
 )
-from .operator import force_observer_step_sc
+from .force_observer import force_observer_step_sc
 from .plant import (
     PLANT_WORK_SIZE, PS_END_TRIG, PS_FRIC, PS_FRIC_GIVEN, PS_FRIC_V, gravity, plant_step,
     same_friction, saturate_torque,

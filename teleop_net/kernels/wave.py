@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from ..jit import model_helper, njit
+from ..jit import model_helper
 
 
 @model_helper

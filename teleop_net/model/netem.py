@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -67,7 +67,7 @@ KEYWORDS = ("delay", "jitter", "distribution", "loss", "drop", "duplicate", "reo
 class NetemSpec:
     """A parsed link spec (SI units: seconds, probabilities in [0, 1], bytes/s).
 
-    Build with :func:`parse_netem` or :func:`netem_from_mapping`; ``describe()`` gives the
+    Build with :func:`parse_netem`; ``describe()`` gives the
     canonical string, ``to_params()`` the kernel's ``NM_*`` array.
     """
 
@@ -477,108 +477,6 @@ def _finish(kw: dict, where: str) -> NetemSpec:
     if kw.get("jitter_corr", 0.0) and not kw.get("jitter_s", 0.0):
         raise InputError(where, "jitter", "a jitter correlation needs a jitter")
     return NetemSpec(**kw)
-
-
-# --------------------------------------------------------------------------- mapping (TOML)
-_MAP_KEYS = {
-    "delay": "time", "jitter": "time", "jitter_corr": "percent", "correlation": "percent",
-    "distribution": "word", "loss": "percent", "loss_corr": "percent", "duplicate": "percent",
-    "duplicate_corr": "percent", "reorder": "percent", "reorder_corr": "percent", "gap": "int",
-    "corrupt": "percent", "corrupt_corr": "percent", "rate": "rate", "limit": "int", "profile": "word",
-    "order": "word", "seed": "int", "gemodel": "list",
-}
-
-
-def netem_from_mapping(d: dict, where: str = "netem table") -> NetemSpec:
-    """A :class:`NetemSpec` from a TOML table with the same fields.
-
-    Keys: ``delay``, ``jitter``, ``jitter_corr`` (or ``correlation``), ``distribution``,
-    ``loss``, ``loss_corr``, ``gemodel`` (a list ``[p, r, 1-h, 1-k]``, 1-4 items),
-    ``duplicate``, ``duplicate_corr``, ``reorder``, ``reorder_corr``, ``gap``, ``corrupt``,
-    ``corrupt_corr``, ``rate``, ``limit``, ``profile``, ``order``, ``seed``; or ``spec``: a
-    whole netem string. Strings use netem's words (``"600ms"``, ``"1%"``, ``"1mbit"``);
-    numbers are SI (seconds, fractions of 1, bytes/s). ``where`` names the file/table.
-    """
-    if not isinstance(d, dict):
-        raise InputError(where, "netem", f"expected a table, got {type(d).__name__}")
-    d = dict(d)
-    base: list[str] = []
-    if "spec" in d:
-        s = d.pop("spec")
-        if not isinstance(s, str):
-            raise InputError(where, "spec", "expected a netem string")
-        base = s.split()
-    toks = list(base)
-    for k, v in d.items():
-        kind = _MAP_KEYS.get(k)
-        w = f"{where}.{k}"
-        if kind is None:
-            raise InputError(where, k, f"unknown netem field; known: spec, {', '.join(_MAP_KEYS)}")
-        if isinstance(v, bool):
-            raise InputError(w, k, "expected a number or a string, got a boolean")
-
-        def word(x, kind=kind, w=w):
-            if kind == "time":
-                if isinstance(x, (int, float)):
-                    return fmt_time(float(x)) if x >= 0 else f"{x}s"
-                parse_time(str(x), w, k)
-                return str(x)
-            if kind == "percent":
-                if isinstance(x, (int, float)):
-                    if not (0 <= x <= 1):
-                        raise InputError(w, k, f"a number here is a fraction in [0, 1], got {x!r}")
-                    return fmt_percent(float(x))
-                parse_percent(str(x), w, k)
-                return str(x)
-            if kind == "rate":
-                if isinstance(x, (int, float)):
-                    if not x > 0:
-                        raise InputError(w, k, "a rate must be > 0 bytes/s")
-                    return fmt_rate(float(x))
-                parse_rate(str(x), w, k)
-                return str(x)
-            if kind == "int":
-                if not isinstance(x, int):
-                    raise InputError(w, k, f"expected an integer, got {x!r}")
-                return str(x)
-            if not isinstance(x, str) or not x.strip() or len(x.split()) != 1:
-                raise InputError(w, k, f"expected a single word, got {x!r}")
-            return x
-
-        if k == "gemodel":
-            items = v if isinstance(v, list) else [v]
-            if not 1 <= len(items) <= 4:
-                raise InputError(w, k, "expected a list of 1-4 percentages [p, r, 1-h, 1-k]")
-            kind = "percent"
-            toks += ["loss", "gemodel"] + [word(x, "percent") for x in items]
-        elif k in ("jitter_corr", "correlation"):
-            continue  # attached to jitter below
-        elif k.endswith("_corr"):
-            continue  # attached to its keyword below
-        elif k == "jitter":
-            toks += ["jitter", word(v)]
-            c = d.get("jitter_corr", d.get("correlation"))
-            if c is not None:
-                toks.append(word(c, "percent", f"{where}.jitter_corr"))
-        elif k in ("loss", "duplicate", "reorder", "corrupt"):
-            toks += [k, word(v)]
-            c = d.get(f"{k}_corr")
-            if c is not None:
-                toks.append(word(c, "percent", f"{where}.{k}_corr"))
-        else:
-            toks += [k, word(v)]
-    for k in ("loss", "duplicate", "reorder", "corrupt", "jitter"):
-        ck = f"{k}_corr"
-        if ck in d and k not in d:
-            raise InputError(where, ck, f"given without '{k}'")
-    if "correlation" in d and "jitter" not in d:
-        raise InputError(where, "correlation", "given without 'jitter'")
-    return _parse_tokens(toks, where)
-
-
-def with_seed(spec: NetemSpec, seed: int) -> NetemSpec:
-    """``spec`` with its seed set (a CLI ``--seed`` override)."""
-    return replace(spec, seed=int(seed))
 
 
 _CANON = _canon()

@@ -16,8 +16,9 @@ The header is exactly ``t_s,T1_s,T2_s``; ``t_s`` strictly increasing; delays fin
 ignored. Any violation raises :class:`teleop_net.errors.InputError` naming the file, the
 line and the field.
 
-This module is the Python edge (loading, validation, generators, the ``name,k=v`` registry)
-plus the jitted lookup :func:`interp_delay` used inside the simulation and link loops.
+This module is the Python edge (loading, validation, generators, the ``name,k=v`` registry).
+The loops look a delay up with the delay line's kernel,
+:func:`teleop_net.kernels.delayline.base_delay_at` (and its cursor form in the lockstep loop).
 
 ``python -m teleop_net.model.profiles regenerate`` rewrites the shipped files
 ``delay_profiles/*.csv`` (repository) and ``teleop_net/data/*.csv`` (package data) from the
@@ -35,7 +36,6 @@ from pathlib import Path
 import numpy as np
 
 from teleop_net.errors import InputError
-from teleop_net.jit import njit
 
 HEADER = ("t_s", "T1_s", "T2_s")
 HEADER_LINE = ",".join(HEADER)
@@ -84,52 +84,6 @@ class Profile:
     def T2_at(self, t):
         """Backward delay at time(s) ``t`` [s] (numpy, for Python-side use)."""
         return np.interp(t, self.t, self.T2)
-
-
-# --------------------------------------------------------------------------- kernels
-
-
-@njit
-def interp_delay(t_arr, d_arr, t):
-    """Piecewise-linear delay ``d(t)`` held constant beyond the ends; O(log n).
-
-    Parameters
-    ----------
-    t_arr : float64[n]
-        Strictly increasing sample times [s] (n >= 1).
-    d_arr : float64[n]
-        Delays at ``t_arr`` [s].
-    t : float
-        Query time [s].
-
-    Returns
-    -------
-    float
-        The delay [s]; equals ``numpy.interp(t, t_arr, d_arr)``.
-    """
-    n = t_arr.shape[0]
-    if t <= t_arr[0]:
-        return d_arr[0]
-    if t >= t_arr[n - 1]:
-        return d_arr[n - 1]
-    lo = 0
-    hi = n - 1
-    while hi - lo > 1:  # invariant: t_arr[lo] < t < t_arr[hi] (or == t_arr[lo])
-        mid = (lo + hi) >> 1
-        if t_arr[mid] <= t:
-            lo = mid
-        else:
-            hi = mid
-    t0 = t_arr[lo]
-    t1 = t_arr[hi]
-    w = (t - t0) / (t1 - t0)
-    return d_arr[lo] + w * (d_arr[hi] - d_arr[lo])
-
-
-@njit
-def profile_delay_at(t_arr, T_arr, t):
-    """Alias of :func:`interp_delay`: the base delay of a packet sent at ``t`` [s]."""
-    return interp_delay(t_arr, T_arr, t)
 
 
 def profile_arrays(profile: Profile):

@@ -194,15 +194,6 @@ def _warm_link() -> None:
     warm_policy(load_profile("constant_200ms"), None, 0)
 
 
-def _warm_profiles() -> None:
-    import numpy as np
-    from ..model.profiles import interp_delay, profile_delay_at
-    t = np.array([0.0, 1.0])
-    d = np.array([0.1, 0.2])
-    interp_delay(t, d, 0.5)
-    profile_delay_at(t, d, 0.5)
-
-
 def _warm_metrics() -> None:
     import numpy as np
     from ..kernels.layout import REC_WIDTH
@@ -218,7 +209,7 @@ def _warm_metrics() -> None:
 # machine has 2 cores; the model group is the long one), then this process runs the
 # second group too, loading what the helper cached (or compiling what it did not get to).
 MODEL_STEPS = (("lockstep simulator", _warm_sim), ("real-time node", _warm_node))
-OTHER_STEPS = (("metrics", _warm_metrics), ("link", _warm_link), ("profiles", _warm_profiles))
+OTHER_STEPS = (("metrics", _warm_metrics), ("link", _warm_link))
 STEPS = MODEL_STEPS + OTHER_STEPS
 
 
