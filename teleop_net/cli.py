@@ -48,6 +48,9 @@ def _add_experiment_flags(p):
     p.add_argument("--netem", default=None, help='netem-style spec, e.g. "delay 10ms 2ms loss 1%%"')
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--out", default=None, help="write a run folder here")
+    p.add_argument("--mcap", nargs="?", const="", default=None, metavar="PATH",
+                   help="also write the recording as MCAP (Foxglove, PlotJuggler): PATH, "
+                        "or recording.mcap in the run folder (docs/recordings.md)")
 
 
 def _duration(s: str) -> float:
@@ -76,11 +79,24 @@ def cmd_sim(args) -> int:
               "profile_source": exp.profile.source, "scenario": exp.scenario,
               "duration_s": exp.duration, "seed": exp.seed, "dt_s": exp.dt,
               "netem": args.netem}
+    if args.mcap == "" and not args.out:
+        raise InputError("--mcap", "PATH", "give a file (sim --mcap PATH) or a run folder (--out DIR)")
     if args.out:
         write_run(args.out, "sim", config, res.metrics,
                   {"master": res.rec_m, "slave": res.rec_s}, res.delays, exp.dt)
+    mcap = None
+    if args.mcap is not None:
+        from .observe.mcap_export import export_run, write_mcap
+        if args.out:       # the folder just written, as `report --mcap` converts it
+            mcap = export_run(args.out, args.mcap or None)
+        else:
+            from .recording import delays_structured, run_texts
+            mcap = write_mcap(args.mcap, {"master": res.rec_m, "slave": res.rec_s},
+                              delays_structured(res.delays, exp.dt), dt=exp.dt,
+                              **run_texts("sim", config, res.metrics))
     if args.json:
-        _print_json({"config": config, "metrics": res.metrics})
+        _print_json({"config": config, "metrics": res.metrics}
+                    | ({"mcap": mcap} if mcap is not None else {}))
     else:
         from rich.console import Console
         from .metrics import headline

@@ -338,8 +338,21 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
                             and "metrics" in summary)
     summary["fidelity"] = verdict(summary.get("roles"), site.realtime, calibration)
     summary["ok"] = summary["completed"] and summary["fidelity"]["faithful"]
+    if getattr(args, "mcap", None) is not None:
+        summary["mcap"] = export_mcap(run_dir, args.mcap or None)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return summary
+
+
+def export_mcap(run_dir: Path, path=None) -> dict:
+    """``run --mcap``: the merged run folder as MCAP (teleop_net.observe.mcap_export); a
+    folder without both recordings (a role failed) gives ``{"error": reason}``."""
+    from .observe.mcap_export import export_run
+    try:
+        return export_run(run_dir, path)
+    except InputError as err:
+        log("run", f"no MCAP file: {err}")
+        return {"error": str(err)}
 
 
 def timeline(summary: dict) -> list[dict]:

@@ -45,15 +45,26 @@ def write_run(out_dir, kind: str, config: dict, metrics: dict, recordings: dict,
     for role, rec in recordings.items():
         np.save(out / f"{role}.npy", as_structured(rec))
     if delays is not None:
-        d = np.zeros(len(delays), dtype=DELAY_DTYPE)
-        d["t"] = np.arange(len(delays)) * dt
-        d["T1"], d["T2"] = delays[:, 0], delays[:, 1]
-        np.save(out / "delays.npy", d)
-    (out / "config.json").write_text(json.dumps(config, indent=2, default=str) + "\n")
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=json_default) + "\n")
-    (out / "meta.json").write_text(json.dumps(
-        {"schema": SCHEMA_VERSION, "kind": kind, "columns": list(REC_COLUMNS)}, indent=2) + "\n")
+        np.save(out / "delays.npy", delays_structured(delays, dt))
+    for name, text in run_texts(kind, config, metrics).items():
+        (out / f"{name}.json").write_text(text)
     return out
+
+
+def delays_structured(delays: np.ndarray, dt: float) -> np.ndarray:
+    """(n, 2) T1, T2 per tick -> the structured ``delays.npy`` array (t = k dt)."""
+    d = np.zeros(len(delays), dtype=DELAY_DTYPE)
+    d["t"] = np.arange(len(delays)) * dt
+    d["T1"], d["T2"] = delays[:, 0], delays[:, 1]
+    return d
+
+
+def run_texts(kind: str, config: dict, metrics: dict) -> dict[str, str]:
+    """The text of a run folder's ``config.json``, ``metrics.json`` and ``meta.json``."""
+    return {"config": json.dumps(config, indent=2, default=str) + "\n",
+            "metrics": json.dumps(metrics, indent=2, default=json_default) + "\n",
+            "meta": json.dumps({"schema": SCHEMA_VERSION, "kind": kind,
+                                "columns": list(REC_COLUMNS)}, indent=2) + "\n"}
 
 
 def json_default(x):

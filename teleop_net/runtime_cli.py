@@ -160,6 +160,8 @@ def cmd_run(args) -> int:
         raise InputError("--duration", args.duration, "is not a number of seconds") from None
     from .limits import check_duration
     check_duration(d, "--duration", args.duration)
+    if args.mcap and Path(args.mcap).is_dir():
+        raise InputError("--mcap", args.mcap, "is a folder: give a file path")
     args.dash = not args.no_dash and not args.json and sys.stdout.isatty()
     summary = run_local(args)
     if args.json:
@@ -339,6 +341,13 @@ def add_commands(sub, add_experiment_flags) -> None:
     p.add_argument("--runs-dir", default=None, help="where to look without RUN_DIR (default: runs)")
     p.add_argument("--out", default=None, help="where to write (default RUN_DIR/report)")
     p.add_argument("--csv", action="store_true", help="also write master/slave/delays.csv")
+    p.add_argument("--mcap", action="store_true",
+                   help="instead of the figures: convert the folder to MCAP (Foxglove, "
+                        "PlotJuggler), RUN_DIR/recording.mcap or -o PATH")
+    p.add_argument("-o", "--output", default=None, metavar="PATH",
+                   help="with --mcap: the MCAP file to write")
+    p.add_argument("--json", action="store_true",
+                   help="with --mcap: print the export summary as one JSON object")
     p.set_defaults(func=cmd_report)
 
 
@@ -378,6 +387,12 @@ def cmd_dash(args) -> int:
 
 def cmd_report(args) -> int:
     from .report import make_report
+    if not args.mcap:
+        for flag, given in (("-o/--output", args.output is not None), ("--json", args.json)):
+            if given:
+                raise InputError("report", flag, "only with --mcap")
+    elif args.csv:
+        raise InputError("report", "--csv", "not with --mcap (--mcap writes the MCAP file only)")
     if args.run_dir is None:
         from . import runs
         d, newer_live = runs.newest_run_dir(args.runs_dir or runs.DEFAULT_RUNS_DIR)
@@ -385,6 +400,15 @@ def cmd_report(args) -> int:
         print(f"report: {d} (the newest run folder with recordings"
               + (f"; still running: {', '.join(e.run_id for e in newer_live)}" if newer_live else "")
               + ")", file=sys.stderr)
+    if args.mcap:
+        from .observe.mcap_export import export_run
+        summary = export_run(args.run_dir, args.output)
+        if args.json:
+            from .cli import _print_json
+            _print_json(summary)
+        else:
+            print(summary["path"])
+        return 0
     if args.csv:
         from .recording import export_csv
         for path in export_csv(args.run_dir, args.out):
