@@ -21,7 +21,9 @@ becomes one ``.mcap`` file (https://mcap.dev, written with the ``mcap`` package)
   folder, equal to log_time in a sim (lockstep: no lateness). Link packets: log_time =
   publish_time = the packet's arrival at the link (``t_arrival``, the link's clock from
   the same t = 0); message ``sequence`` is the tick (packets: their seq) modulo 2**32;
-* messages in log-time order, zstd-compressed chunks of 1 MiB with message indexes;
+* messages in log-time order (rows of a link log that are not in arrival order, from a
+  restarted link: sorted within their 1 s block), zstd-compressed chunks of 1 MiB with
+  message indexes;
 * metadata record ``teleop_net``: ``meta``, ``config``, ``metrics`` (the folder's JSON
   files as text), ``dt_s``, ``time_base``.
 
@@ -140,7 +142,7 @@ class _Source:
         self.columns = columns          # field -> 1-D array (all the same length)
         self.log_ns, self.pub_ns, self.seq = log_ns, pub_ns, seq
         self.int_fields = int_fields
-        # running max of log_ns: blocks cut by searchsorted keep a non-monotone log's order
+        # running max of log_ns: where blocks are cut (_block_ranges)
         self.log_env = np.maximum.accumulate(log_ns) if len(log_ns) else log_ns
         self.channel_id = None
         self.count = 0
@@ -231,8 +233,9 @@ def _block_messages(parts, ranges):
 
 
 def _block_ranges(src: _Source, lo_ns: int, hi_ns: int | None) -> tuple[int, int]:
-    """Rows of ``src`` with log time in [lo_ns, hi_ns) (by the running max, so a
-    non-monotone link log keeps its row order); hi None: to the end."""
+    """Rows of ``src`` with log time in [lo_ns, hi_ns), cut by the running max of the log
+    times (so each row of a link log not in arrival order lands in exactly one block);
+    hi None: to the end."""
     env = src.log_env
     a = int(np.searchsorted(env, lo_ns, side="left"))
     b = len(env) if hi_ns is None else int(np.searchsorted(env, hi_ns, side="left"))
