@@ -70,6 +70,8 @@ def cmd_conduct(args) -> int:
                                 and not missing)
     summary["fidelity"] = verdict(summary.get("roles"), site.realtime)
     summary["ok"] = summary["completed"] and summary["fidelity"]["faithful"]
+    if args.mcap is not None:
+        summary["mcap"] = launcher.export_mcap(run_dir, args.mcap or None)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     runs.mark_ended(entry, summary["ok"])
     if args.json:
@@ -103,6 +105,8 @@ def add_commands(sub) -> None:
                    help="seconds to wait for every role's liveliness token (default 120)")
     p.add_argument("--files-timeout", type=float, default=ROLE_FILES_WAIT_S,
                    help="seconds to wait for the roles' summaries after their tokens are gone")
+    p.add_argument("--mcap", nargs="?", const="", default=None, metavar="PATH",
+                   help="after the merge, write the run as MCAP: PATH or OUT/recording.mcap")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=cmd_conduct)
 

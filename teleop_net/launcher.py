@@ -176,7 +176,7 @@ def run_local(args) -> dict:
         summary = conduct(site, exp, run_dir, spawn=spawn, procs=procs,
                           dash=getattr(args, "dash", False), netem=args.netem,
                           faults=faults, respawn=respawn, attach=attach_info(entry),
-                          calibration=calibration)
+                          calibration=calibration, mcap=getattr(args, "mcap", None))
         ok = bool(summary.get("ok"))
         return summary
     finally:
@@ -255,14 +255,15 @@ def _inject(faults, procs, events: RunEvents, respawn, stop: threading.Event) ->
 def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = False,
             netem: str | None = None, alive_timeout_s: float = ALIVE_TIMEOUT_S,
             faults=(), respawn=None, attach: dict | None = None,
-            calibration: dict | None = None) -> dict:
+            calibration: dict | None = None, mcap: str | None = None) -> dict:
     """Wait for the roles' liveliness, start them together, watch, stop, merge.
 
     With ``procs`` (the launcher's children) the run ends when they have exited; without
     (roles started elsewhere: containers, other hosts) it ends when every role's
     liveliness token is gone after the start. The roles must write into ``run_dir``
     (shared folder) for the merged metrics. ``attach`` (how a client finds the run,
-    :func:`attach_info`) goes into the summary as is.
+    :func:`attach_info`) goes into the summary as is. ``mcap`` (``run --mcap``): after the
+    merge, write the folder as MCAP there ("": ``run_dir/recording.mcap``).
     """
     from . import codec, transport
 
@@ -338,8 +339,8 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
                             and "metrics" in summary)
     summary["fidelity"] = verdict(summary.get("roles"), site.realtime, calibration)
     summary["ok"] = summary["completed"] and summary["fidelity"]["faithful"]
-    if getattr(args, "mcap", None) is not None:
-        summary["mcap"] = export_mcap(run_dir, args.mcap or None)
+    if mcap is not None:
+        summary["mcap"] = export_mcap(run_dir, mcap or None)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return summary
 

@@ -148,7 +148,8 @@ def test_format_floats_round_trips_any_double(xs):
     fin = ~np.isnan(v)
     assert_bit_equal(back[fin], v[fin], "format_floats")
     assert np.isnan(back[~fin]).all()
-    assert all(t in ('"NaN"', '"Infinity"', '"-Infinity"') for t in txt[~np.isfinite(v)])
+    assert all(t in (b'"NaN"', b'"Infinity"', b'"-Infinity"') for t in txt[~np.isfinite(v)])
+    assert txt[len(xs) + 1] == b"-0.0"
 
 
 def test_sim_mcap_in_memory_equals_the_converted_folder(tmp_path):

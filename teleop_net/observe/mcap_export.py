@@ -27,10 +27,10 @@ becomes one ``.mcap`` file (https://mcap.dev, written with the ``mcap`` package)
 * metadata record ``teleop_net``: ``meta``, ``config``, ``metrics`` (the folder's JSON
   files as text), ``dt_s``, ``time_base``.
 
-Speed: the values are formatted once per distinct bit pattern of a 1 s block (every column
-of both sides and the delays together: the shared ``t``, zeros, held remote values and
-counters repeat) and the messages of a block are joined in one ``str.join``; what remains
-per message is the ``mcap`` writer's own ``add_message`` (BENCHMARKS.md, "MCAP export").
+Speed: the values of a 1 s block are formatted by one ``orjson.dumps`` per block of
+columns (C, shortest round-trip text) and the messages of a block are joined by one
+``bytes.join``: no Python code runs per value. What remains per message is the ``mcap``
+writer's own ``add_message`` (BENCHMARKS.md, "MCAP export").
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 from ..errors import InputError
 from ..kernels.layout import REC_COLUMNS
@@ -117,21 +118,24 @@ def group_schema(name: str, title: str, fields, int_fields=()) -> dict:
 
 # ---- formatting ---------------------------------------------------------------------------------
 
-_NONFINITE = {"nan": '"NaN"', "inf": '"Infinity"', "-inf": '"-Infinity"'}
+_NONFINITE = (b'"NaN"', b'"Infinity"', b'"-Infinity"')
 
 
 def format_floats(values: np.ndarray) -> np.ndarray:
-    """float64 values -> object array of JSON texts (shortest round-trip repr; NaN, inf as
-    strings). Each distinct bit pattern is formatted once (so -0.0 stays "-0.0")."""
+    """float64 values -> object array of their JSON texts (bytes): the shortest text that
+    parses back to the same double (orjson's float formatting, in C: ~0.1 us per value
+    against ~1 us for ``repr``), "-0.0" kept; NaN, +inf, -inf as the strings "NaN",
+    "Infinity", "-Infinity"."""
     v = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
-    bits, inv = np.unique(v.view(np.int64), return_inverse=True)
-    uniq = bits.view(np.float64)
-    txt = np.empty(len(uniq), dtype=object)
-    txt[:] = list(map(float.__repr__, uniq.tolist()))
-    bad = np.flatnonzero(~np.isfinite(uniq))
-    for i in bad.tolist():
-        txt[i] = _NONFINITE[txt[i]]
-    return txt[inv.reshape(-1)]
+    txt = np.empty(len(v), dtype=object)
+    if len(v):
+        txt[:] = orjson.dumps(v, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
+        bad = ~np.isfinite(v)
+        if bad.any():
+            w = v[bad]
+            txt[bad] = np.where(np.isnan(w), _NONFINITE[0],
+                                np.where(w > 0, _NONFINITE[1], _NONFINITE[2]))
+    return txt
 
 
 class _Source:
@@ -209,13 +213,15 @@ def _block_messages(parts, ranges):
         k = len(src.fields)
         pieces = np.empty((n, 2 * k + 1), dtype=object)
         for j, f in enumerate(src.fields):
-            pieces[:, 2 * j] = ("{" if j == 0 else ",") + json.dumps(f) + ":"
+            pieces[:, 2 * j] = (("{" if j == 0 else ",") + json.dumps(f) + ":").encode()
             if f in src.int_fields:
-                pieces[:, 2 * j + 1] = list(map(str, src.columns[f][a:b].astype(np.int64).tolist()))
+                ints = orjson.dumps(src.columns[f][a:b].astype(np.int64),
+                                    option=orjson.OPT_SERIALIZE_NUMPY)
+                pieces[:, 2 * j + 1] = ints[1:-1].split(b",")
             else:
                 pieces[:, 2 * j + 1] = texts[off:off + n]
                 off += n
-        pieces[:, 2 * k] = "}\n"
+        pieces[:, 2 * k] = b"}\n"
         pieces_all.append(pieces.reshape(-1))
         cids.append(np.full(n, src.channel_id, dtype=np.int64))
         logs.append(src.log_ns[a:b])
@@ -225,7 +231,7 @@ def _block_messages(parts, ranges):
         spans.append(n)
     if not spans:
         return [], [], [], [], []
-    msgs = "".join(np.concatenate(pieces_all).tolist()).encode().split(b"\n")[:-1]
+    msgs = b"".join(np.concatenate(pieces_all).tolist()).split(b"\n")[:-1]
     cid, log, pub, seq = (np.concatenate(x) for x in (cids, logs, pubs, seqs))
     order = np.argsort(log, kind="stable")
     msgs = [msgs[i] for i in order.tolist()]
