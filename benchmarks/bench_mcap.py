@@ -16,8 +16,11 @@ then, ``--repeats`` times, interleaved so that every variant sees the same machi
 (c) ``export``: :func:`~teleop_net.observe.mcap_export.export_run` of the folder of (a)
     (what ``report --mcap`` does: reads the .npy files, then (b) with zstd);
 (d) the split of (b): building the message texts alone (``_block_messages`` over every
-    block: formatting each distinct float once, joining) and the rest (the ``mcap``
-    writer's ``add_message`` per message, chunk compression, indexes).
+    block: formatting the floats, joining) and the rest (the ``mcap`` writer's
+    ``add_message`` per message, chunk compression, indexes);
+(e) the float formatting alone, every float value of the recording (both sides, the
+    delays): ``format_floats`` (orjson) against Python's ``repr`` of each value (the first
+    version's way, ~1 us per value), same values.
 
 Reported per simulated second (median over the repeats, wall clock ``perf_counter``, and
 the thread's CPU time ``thread_time`` beside it: it excludes time the 2-core VM gave to
@@ -108,6 +111,13 @@ def main(argv=None) -> int:
             w, c, n = _timed(build_only)
             assert n == messages
             rows.setdefault("  of which: message texts (_block_messages)", []).append((w, c))
+            allv = np.concatenate([np.ascontiguousarray(recs["master"]).ravel(),
+                                   np.ascontiguousarray(recs["slave"]).ravel(),
+                                   res.delays.ravel()])
+            w, c, _ = _timed(lambda: mx.format_floats(allv))
+            rows.setdefault("float formatting alone: orjson (format_floats)", []).append((w, c))
+            w, c, _ = _timed(lambda: list(map(float.__repr__, allv.tolist())))
+            rows.setdefault("float formatting alone: repr per value", []).append((w, c))
 
     base = statistics.median(w for w, _ in rows["npy (write_run)"])
     print(f"MCAP export, {args.controller} sharp_varying contact, {D:g} simulated s, "
