@@ -3,7 +3,6 @@ value with the ``.npy`` recording, bit for bit; the time base; bad input."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 import shutil
 
