@@ -196,7 +196,7 @@ def _link_sources(link: np.ndarray) -> list[_Source]:
 def _block_messages(parts, ranges):
     """Messages of one block: ``parts`` the sources, ``ranges`` their row slices.
     Returns (list of message bytes, channel ids, log_ns, pub_ns, seq) in log-time order."""
-    floats, spans = [], []          # every float column slice, formatted together below
+    floats = []                     # every float column slice, formatted together below
     for src, (a, b) in zip(parts, ranges):
         if b <= a:
             continue
@@ -228,8 +228,7 @@ def _block_messages(parts, ranges):
         pubs.append(src.pub_ns[a:b])
         seqs.append(src.seq[a:b])
         src.count += n
-        spans.append(n)
-    if not spans:
+    if not pieces_all:
         return [], [], [], [], []
     msgs = b"".join(np.concatenate(pieces_all).tolist()).split(b"\n")[:-1]
     cid, log, pub, seq = (np.concatenate(x) for x in (cids, logs, pubs, seqs))
