@@ -9,7 +9,7 @@ Run from the repo root::
 One lockstep sim (``--controller``, sharp_varying, contact, ``--duration`` s) is run once;
 then, ``--repeats`` times, interleaved so that every variant sees the same machine state:
 
-(a) ``npy``: :func:`teleop_net.recording.write_run` (master.npy, slave.npy, delays.npy and
+(a) ``npy``: :func:`teleop_net.observe.recording.write_run` (master.npy, slave.npy, delays.npy and
     the JSON files), the run folder ``teleop-net sim --out`` writes;
 (b) ``mcap <compression>``: :func:`teleop_net.observe.mcap_export.write_mcap` from the
     arrays in memory (what ``sim --mcap PATH`` does), one variant per ``--compression``;
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from teleop_net.observe import mcap_export as mx
-    from teleop_net.recording import delays_structured, run_texts, write_run
+    from teleop_net.observe.recording import delays_structured, run_texts, write_run
     from teleop_net.sim import make_experiment, run_experiment
 
     exp = make_experiment(args.controller, "sharp_varying", "contact", args.duration, 0)
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
 
     def build_only():
         """(d): the message texts of every block, no writer."""
-        from teleop_net.recording import REC_DTYPE
+        from teleop_net.observe.recording import REC_DTYPE
         srcs = []
         for role, rec in recs.items():
             srcs += mx._side_sources(role, np.ascontiguousarray(rec).view(REC_DTYPE).reshape(-1),

@@ -13,9 +13,9 @@ from mcap.reader import make_reader
 
 from teleop_net.cli import main
 from teleop_net.kernels.layout import REC_COLUMNS
-from teleop_net.link import LINK_LOG_DTYPE
+from teleop_net.runtime.link import LINK_LOG_DTYPE
 from teleop_net.observe import mcap_export as mx
-from teleop_net.recording import read_run, write_run
+from teleop_net.observe.recording import read_run, write_run
 from teleop_net.sim import make_experiment, run_experiment
 
 from proc_helpers import run_cli
@@ -183,7 +183,7 @@ def _synthetic_run(tmp_path, sim_dir):
     src = read_run(sim_dir)
     d = tmp_path / "run"
     keep = np.r_[0:700, 900:len(src["slave"])]          # ticks 700..899 lost on the slave
-    from teleop_net.recording import as_plain
+    from teleop_net.observe.recording import as_plain
     write_run(d, "run", {"controller": "proposed", "run_id": "x"}, {"ticks": 1},
               {"master": as_plain(src["master"]), "slave": as_plain(src["slave"][keep])},
               np.stack([src["delays"]["T1"], src["delays"]["T2"]], 1), 1e-3)
