@@ -21,7 +21,7 @@ Run from the repo root::
     experiment: in one process, each run's kernel (``_lockstep``), the recordings' page
     mapping (``_touched``), the rest of the set-up, the post-processing on the critical
     path (from the kernel's end: ``compute_metrics``, counters, and the JSON text as
-    ``cli._print_json`` builds it; ``operator_reference``, which may run in a thread beside
+    ``cli.print_json`` builds it; ``operator_reference``, which may run in a thread beside
     the kernel, is reported on its own) and its fraction of the kernel; then
     ``teleop-net sim --duration D --json`` as a subprocess (warm JIT cache), wall time, and
     ``--duration 0.001`` (start-up: imports, cache load, profile, exit) beside it, each with
@@ -160,7 +160,7 @@ def time_warmup(ctrl: str) -> dict:
 
 _E2E_SNIPPET = r"""
 import contextlib, io, json, sys, time
-from teleop_net.cli import commands as cli
+from teleop_net.cli import output as cli
 from teleop_net.model import metrics
 from teleop_net import sim
 T = {{}}
@@ -185,7 +185,7 @@ for _ in range({repeats}):
     res = sim.run_experiment(exp)
     t1 = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
-        cli._print_json({{"config": {{}}, "metrics": res.metrics}})
+        cli.print_json({{"config": {{}}, "metrics": res.metrics}})
     t2 = time.perf_counter()
     # post-processing on the critical path: from the kernel's end to the JSON text (the
     # operator reference may have run beside the kernel, in a thread)

@@ -355,7 +355,7 @@ def _profile_spec(s: str) -> None:
 
 
 def _bridge(v: "_V", what: str, val: Any) -> tuple:
-    from .runtime.bridge import check_dst, check_rules, check_src
+    from .net.keys import check_dst, check_rules, check_src
     if not isinstance(val, list):
         v.fail(what, f"expected an array of tables ([[bridge]]), got {_tname(val)}")
     out = []

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from teleop_net import config
-from teleop_net.runtime.bridge import check_rules, intersects, literal_prefix, map_key, parse_rule
+from teleop_net.net.keys import check_rules, intersects, literal_prefix, map_key, parse_rule
 from teleop_net.config import BridgeConf
 from teleop_net.errors import InputError
 

@@ -28,7 +28,7 @@ from teleop_net.kernels.layout import (
     N_CS, R_A, R_E, R_GC, R_GS, R_NVIOL, R_PC, R_PCS, R_PS, R_PSS, R_RXAGE, R_T, REC_WIDTH,
 )
 from teleop_net.model.profiles import load_profile, profile_arrays
-from teleop_net.net.transport import Keys
+from teleop_net.net.keys import Keys
 
 NOW = 100.0   # monotonic "now" of the synthetic snapshots [s]
 

@@ -289,7 +289,7 @@ def test_paper_spec_is_the_seeds_experiments():
 
 
 def test_paper_on_the_sweep_machinery_is_the_direct_table(tmp_path, capsys):
-    from teleop_net.cli.commands import _finite
+    from teleop_net.cli.output import finite as _finite
     from teleop_net.paper import paper_headline
     from teleop_net.observe.recording import json_default
     code, o, _ = _run(["paper", "--duration", "1", "--json", "--workers", "0"], tmp_path, capsys)

@@ -11,6 +11,7 @@ import json
 import sys
 
 from ..errors import InputError
+from .output import print_json
 
 
 class _Parser(argparse.ArgumentParser):
@@ -18,23 +19,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):
         self.exit(2, f"{self.prog}: {message}\n")
-
-
-def _finite(obj):
-    """NaN/inf -> null, so the output is strict JSON (docs/metrics.md: null = undefined)."""
-    if isinstance(obj, float):
-        return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
-
-
-def _print_json(obj) -> None:
-    from ..observe.recording import json_default
-    obj = json.loads(json.dumps(obj, default=json_default))
-    sys.stdout.write(json.dumps(_finite(obj), allow_nan=False) + "\n")
 
 
 def _add_experiment_flags(p):
@@ -95,7 +79,7 @@ def cmd_sim(args) -> int:
                               delays_structured(res.delays, exp.dt), dt=exp.dt,
                               **run_texts("sim", config, res.metrics))
     if args.json:
-        _print_json({"config": config, "metrics": res.metrics}
+        print_json({"config": config, "metrics": res.metrics}
                     | ({"mcap": mcap} if mcap is not None else {}))
     else:
         from rich.console import Console
@@ -129,7 +113,7 @@ def cmd_paper(args) -> int:
                     make_report(r["run_dir"], progress=False)
                     pb.advance(task)
     if args.json:
-        _print_json({"rows": [{k: r[k] for k in ("experiment", "profile", "scenario", "controller",
+        print_json({"rows": [{k: r[k] for k in ("experiment", "profile", "scenario", "controller",
                                                   "headline", "metrics")} for r in rows]})
     elif args.markdown:
         print(md)
@@ -140,7 +124,7 @@ def cmd_paper(args) -> int:
 
 def cmd_sweep(args) -> int:
     """``sweep SPEC.toml`` runs a sweep; ``sweep report RESULTS`` plots one."""
-    from ..sweep import cli_report, cli_run
+    from .sweep import report as cli_report, run as cli_run
     if args.target == "report":
         if not args.results:
             raise InputError("sweep report", "RESULTS", "give a results file or sweep folder")
@@ -150,7 +134,7 @@ def cmd_sweep(args) -> int:
     else:
         summary = cli_run(args)
     if args.json:
-        _print_json(summary)
+        print_json(summary)
     return 0
 
 
@@ -162,7 +146,7 @@ def cmd_profiles(args) -> int:
             st = profile_stats(load_profile(name))
             rows.append({"name": name, **st})
         if args.json:
-            _print_json({"profiles": rows})
+            print_json({"profiles": rows})
         else:
             for r in rows:
                 print(r["name"], {k: (round(v, 4) if isinstance(v, float) else v)
@@ -173,7 +157,7 @@ def cmd_profiles(args) -> int:
         p = profile_from_spec(args.spec)
         st = profile_stats(p)
         if args.json:
-            _print_json({"name": p.name, "source": p.source, **st})
+            print_json({"name": p.name, "source": p.source, **st})
         else:
             print(p.name, p.source, st)
     elif args.action == "generate":
@@ -189,7 +173,7 @@ def cmd_warm(args) -> int:
     from ..runtime.warm import warm
     summary = warm(jobs=args.jobs)
     if args.json:
-        _print_json(summary)
+        print_json(summary)
     else:
         print(f"kernels warm: {summary['compiled']} compiled in {summary['seconds']:.1f} s, "
               f"cache {summary['cache_dir']}", file=sys.stderr)

@@ -109,13 +109,3 @@ def add_commands(sub) -> None:
                    help="after the merge, write the run as MCAP: PATH or OUT/recording.mcap")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=cmd_conduct)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m teleop_net.cli.conduct conduct ...`` = ``teleop-net conduct ...``."""
-    from .commands import main as cli_main
-    return cli_main(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

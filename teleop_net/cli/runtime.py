@@ -68,15 +68,16 @@ def cmd_role(args) -> int:
                        watchdog_s=(args.watchdog_ms if args.watchdog_ms is not None else 100.0) * 1e-3)
     summary = run_node(args.command, site, exp, opts)
     if args.json:
-        from .commands import _print_json
-        _print_json(summary)
+        from .output import print_json
+        print_json(summary)
     return 0
 
 
 def bridge_rules(args, site, profile=None):
     """The bridge's rules: each ``--bridge`` (with ``--profile``/``--netem``, or the site's
     profile and ``[link]`` netem), then the site's ``[[bridge]]`` tables; loops refused."""
-    from ..runtime.bridge import BridgeRule, check_rules, parse_rule
+    from ..net.keys import check_rules, parse_rule
+    from ..runtime.bridge import BridgeRule
     from ..model.netem import parse_netem
     from ..model.profiles import profile_from_spec
     rules = []
@@ -106,8 +107,8 @@ def cmd_bridge(args, site, profile=None) -> int:
                          sched_fifo=site.realtime.sched_fifo and not args.no_fifo,
                          priority=min(99, site.realtime.priority + 5))
     if args.json:
-        from .commands import _print_json
-        _print_json(summary)
+        from .output import print_json
+        print_json(summary)
     else:
         for r in summary["rules"]:
             c = r["counters"]
@@ -135,8 +136,8 @@ def cmd_link(args) -> int:
                        t_start_wall=args.t_start_wall)
     summary = run_link(site, prof, netem, int(seed), opts)
     if args.json:
-        from .commands import _print_json
-        _print_json(summary)
+        from .output import print_json
+        print_json(summary)
     return 0
 
 
@@ -165,8 +166,8 @@ def cmd_run(args) -> int:
     args.dash = not args.no_dash and not args.json and sys.stdout.isatty()
     summary = run_local(args)
     if args.json:
-        from .commands import _print_json
-        _print_json(summary)
+        from .output import print_json
+        print_json(summary)
     else:
         _print_summary(summary)
     return run_exit_status(summary)
@@ -188,8 +189,8 @@ def cmd_calibrate(args) -> int:
     from ..runtime.fidelity import calibrate
     st = calibrate(float(args.seconds), args.spin_us * 1e-6, not args.no_fifo, args.priority)
     if args.json:
-        from .commands import _print_json
-        _print_json(st)
+        from .output import print_json
+        print_json(st)
     else:
         print(f"bare 1 kHz loop, {st['ticks']} ticks: misses {st['misses']} "
               f"({100 * st['miss_frac']:.2f} %), lateness p50 {st['lateness_p50_us']:.0f} us, "
@@ -375,8 +376,8 @@ def cmd_dash(args) -> int:
     rep.update(run_id=site.run_id, endpoint=ep, registry=entry.path if entry else None,
                ok=not missing)
     if args.json:
-        from .commands import _print_json
-        _print_json(rep)
+        from .output import print_json
+        print_json(rep)
     else:
         from rich.console import Console
         Console().print(dashboard.render_compact(snap))
@@ -405,8 +406,8 @@ def cmd_report(args) -> int:
         from ..observe.mcap_export import export_run
         summary = export_run(args.run_dir, args.output)
         if args.json:
-            from .commands import _print_json
-            _print_json(summary)
+            from .output import print_json
+            print_json(summary)
         else:
             print(summary["path"])
         return 0

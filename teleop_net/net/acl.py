@@ -58,7 +58,7 @@ _ALL_MSGS = ["put", "delete", "declare_subscriber", "declare_queryable", "query"
 def acl_policy(site) -> dict:
     """The ``access_control`` config (a dict, zenoh 1.x schema) for ``site``'s run."""
     from ..config import role_credentials
-    from .transport import Keys
+    from .keys import Keys
 
     k = Keys.of(site)
     certs = site.tls is not None and site.tls.mtls

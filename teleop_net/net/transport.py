@@ -1,24 +1,8 @@
 """Zenoh transport: the only module that imports zenoh.
 
 Sessions come from a site config (:mod:`teleop_net.config`); everything here moves
-``bytes`` (meaning is :mod:`teleop_net.net.codec`'s). Key expressions (:class:`Keys`), with
-``P = <key_prefix>/<run_id>`` (default ``teleop/default``)::
-
-    P/m2s/tx             master -> link   (samples the master sends)
-    P/m2s/rx             link -> observers (the same samples, published when due: delayed)
-    P/m2s/ahead          link -> slave    (each sample at once, with the instant it is due:
-                                           the slave holds it until then; codec.encode_ahead)
-    P/s2m/tx             slave -> link
-    P/s2m/rx             link -> observers
-    P/s2m/ahead          link -> master
-    P/telemetry/<role>   30-60 Hz telemetry maps (codec.encode_telemetry)
-    P/alive/<role>       liveliness token: present while the role's session lives
-    P/status/<role>      queryable: the role's status (codec telemetry map)
-    P/control            control maps (codec.encode_control): start, stop
-
-Watch a run with any zenoh client: connect to the run's hub endpoint (``teleop-net run``
-prints it; ``runs/<id>/launcher.json`` holds it) and subscribe to ``<prefix>/<run>/**``
-(README, "Watching a run with any Zenoh client").
+``bytes`` (meaning is :mod:`teleop_net.net.codec`'s) under the key expressions of
+:mod:`teleop_net.net.keys`.
 """
 
 from __future__ import annotations
@@ -27,12 +11,12 @@ import re
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import zenoh
 
 from ..config import SiteConfig, check_files, zenoh_config_json
 from ..errors import InputError
+from .keys import Keys
 
 MAX_PUT_PUBLISHERS = 1024    # keys of put_sample with their own declared publisher
 
@@ -46,75 +30,6 @@ def _init_log() -> None:
         if not _log_done:
             zenoh.init_log_from_env_or("error")
             _log_done = True
-
-
-@dataclass(frozen=True)
-class Keys:
-    """Key expressions of one run: ``<prefix>/<run>/...`` (see the module docstring)."""
-
-    prefix: str = "teleop"
-    run: str = "default"
-
-    @classmethod
-    def of(cls, site: SiteConfig) -> Keys:
-        return cls(site.key_prefix, site.run_id)
-
-    @property
-    def base(self) -> str:
-        return f"{self.prefix}/{self.run}"
-
-    @property
-    def m2s_tx(self) -> str:
-        return f"{self.base}/m2s/tx"
-
-    @property
-    def m2s_rx(self) -> str:
-        return f"{self.base}/m2s/rx"
-
-    @property
-    def s2m_tx(self) -> str:
-        return f"{self.base}/s2m/tx"
-
-    @property
-    def s2m_rx(self) -> str:
-        return f"{self.base}/s2m/rx"
-
-    @property
-    def m2s_ahead(self) -> str:
-        return f"{self.base}/m2s/ahead"
-
-    @property
-    def s2m_ahead(self) -> str:
-        return f"{self.base}/s2m/ahead"
-
-    def telemetry(self, role: str) -> str:
-        return f"{self.base}/telemetry/{role}"
-
-    @property
-    def telemetry_all(self) -> str:
-        return f"{self.base}/telemetry/*"
-
-    def alive(self, role: str) -> str:
-        return f"{self.base}/alive/{role}"
-
-    @property
-    def alive_all(self) -> str:
-        return f"{self.base}/alive/*"
-
-    def status(self, role: str) -> str:
-        return f"{self.base}/status/{role}"
-
-    @property
-    def status_all(self) -> str:
-        return f"{self.base}/status/*"
-
-    @property
-    def control(self) -> str:
-        return f"{self.base}/control"
-
-    @property
-    def all(self) -> str:
-        return f"{self.base}/**"
 
 
 class Publisher:

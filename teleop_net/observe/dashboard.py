@@ -593,7 +593,7 @@ def run_dashboard_until(sess, keys, done_fn, duration_s: float | None = None,
     ----------
     sess : teleop_net.net.transport.Session
         An open session (the launcher's or :func:`run_dash`'s).
-    keys : teleop_net.net.transport.Keys
+    keys : teleop_net.net.keys.Keys
     done_fn : callable () -> bool
         Polled every ``poll_s`` seconds.
     duration_s : float, optional

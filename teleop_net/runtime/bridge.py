@@ -29,19 +29,17 @@ or the netem ``limit`` (``overflow``). Counters per rule: see docs/metrics.md.
 from __future__ import annotations
 
 import collections
-import re
 import signal
 import threading
 import time
 from dataclasses import dataclass
 
-from ..errors import InputError
+from ..net.keys import literal_prefix, map_key
 
 RING_CAPACITY = 65536       # samples waiting in a rule's zenoh subscriber
 RATE_HZ_SIZING = 20000.0    # the delay line is sized for this many samples/s per rule
 POLL_S = 200e-6             # longest wait between polls of the subscribers [s]
 
-_CHUNK_OK = re.compile(r"[^*$?#/]+\Z")     # a literal chunk (zenoh forbids *, $, ?, # in it)
 
 
 @dataclass(frozen=True)
@@ -56,117 +54,6 @@ class BridgeRule:
     @property
     def label(self) -> str:
         return f"{self.src}=>{self.dst}/"
-
-
-# ---- key expressions -----------------------------------------------------------------------
-
-def _is_wild(chunk: str) -> bool:
-    return "*" in chunk
-
-
-def check_src(src: str, where: str, what: str = "SRC") -> str:
-    """A subscribable key expression (chunks: literal, ``*``, ``**``, or with ``$*``)."""
-    if not src or not src.strip():
-        raise InputError(where, what, "empty key expression")
-    if src != src.strip() or src.startswith("/") or src.endswith("/"):
-        raise InputError(where, what, f"{src!r}: no leading/trailing '/' or spaces in a key expression")
-    for c in src.split("/"):
-        if c == "":
-            raise InputError(where, what, f"{src!r}: empty chunk ('//')")
-        if c in ("*", "**"):
-            continue
-        if "#" in c or "?" in c or ("*" in c and "$*" not in c) or \
-                ("$" in c.replace("$*", "")) or "**" in c:
-            raise InputError(where, what, f"{src!r}: bad chunk {c!r} (literal, *, ** or with $*)")
-    return src
-
-
-def check_dst(dst: str, where: str, what: str = "DST") -> str:
-    """A key prefix without wildcards; a trailing ``/`` is dropped."""
-    d = dst.strip().rstrip("/") if dst else ""
-    if not d:
-        raise InputError(where, what, "empty key prefix")
-    if d != dst.strip().rstrip("/") or d.startswith("/"):
-        raise InputError(where, what, f"{dst!r}: no leading '/' in a key prefix")
-    for c in d.split("/"):
-        if c == "" or not _CHUNK_OK.match(c) or c != c.strip():
-            raise InputError(where, what, f"{dst!r}: a destination prefix has literal chunks "
-                                          "only (no * $ ? #, no empty chunk)")
-    return d
-
-
-def literal_prefix(src: str) -> str:
-    """``SRC``'s chunks before its first wildcard chunk (``demo/**`` -> ``demo``)."""
-    out = []
-    for c in src.split("/"):
-        if _is_wild(c):
-            break
-        out.append(c)
-    return "/".join(out)
-
-
-def map_key(key: str, src_prefix: str, dst: str) -> str:
-    """``dst`` + the suffix of ``key`` after ``src_prefix`` (both without trailing '/')."""
-    if not src_prefix:
-        return f"{dst}/{key}"
-    suffix = key[len(src_prefix):]          # "" or "/a/b" (key matched SRC: it has the prefix)
-    return dst + suffix
-
-
-def _chunk_match(a: str, b: str) -> bool:
-    if a == "*" or b == "*":
-        return True
-    if "$*" in a or "$*" in b:                   # conservative: any sub-chunk wildcard matches
-        pa = re.escape(a).replace(r"\$\*", ".*")
-        pb = re.escape(b).replace(r"\$\*", ".*")
-        return bool(re.fullmatch(pa, b.replace("$*", "")) or re.fullmatch(pb, a.replace("$*", ""))
-                    or ("$*" in a and "$*" in b))
-    return a == b
-
-
-def intersects(a: str, b: str) -> bool:
-    """Whether key expressions ``a`` and ``b`` share a key (``*``, ``**``, ``$*``)."""
-    A, B = a.split("/"), b.split("/")
-    memo: dict = {}
-
-    def go(i: int, j: int) -> bool:
-        if (i, j) in memo:
-            return memo[i, j]
-        if i == len(A) and j == len(B):
-            r = True
-        elif i < len(A) and A[i] == "**":
-            r = go(i + 1, j) or (j < len(B) and go(i, j + 1)) or (j < len(B) and B[j] == "**" and go(i + 1, j + 1))
-        elif j < len(B) and B[j] == "**":
-            r = go(i, j + 1) or (i < len(A) and go(i + 1, j))
-        elif i < len(A) and j < len(B):
-            r = _chunk_match(A[i], B[j]) and go(i + 1, j + 1)
-        else:
-            r = False
-        memo[i, j] = r
-        return r
-
-    return go(0, 0)
-
-
-def parse_rule(text: str, where: str = "--bridge") -> tuple[str, str]:
-    """``'SRC=>DST'`` -> ``(src, dst)`` checked (dst without trailing '/'); one-line errors."""
-    if not isinstance(text, str) or "=>" not in text:
-        raise InputError(where, repr(text), "expected SRC_KEYEXPR=>DST_PREFIX, e.g. 'demo/**=>delayed/'")
-    src, _, dst = text.partition("=>")
-    if "=>" in dst:
-        raise InputError(where, repr(text), "one '=>' per rule")
-    src, dst = src.strip(), dst.strip()
-    return check_src(src, where, f"{text!r}: SRC"), check_dst(dst, where, f"{text!r}: DST")
-
-
-def check_rules(rules, where: str) -> None:
-    """Refuse loops: a rule's ``DST/**`` intersecting any rule's ``SRC``."""
-    for r in rules:
-        for q in rules:
-            if intersects(f"{r.dst}/**", q.src) or intersects(r.dst, q.src):
-                what = r.label if q is r else f"{r.label} and {q.label}"
-                raise InputError(where, what, f"loop: what is published under {r.dst}/ matches "
-                                              f"the source {q.src} (it would be bridged again)")
 
 
 # ---- the runtime ---------------------------------------------------------------------------
