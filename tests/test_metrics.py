@@ -19,7 +19,7 @@ from teleop_net.model.metrics import CONTACT_THRESHOLD_NM
 from teleop_net.sim import DT, SCENARIOS, make_experiment, run_experiment
 
 
-# ---- the reference: teleop_net/metrics.py as of c452e77 ----------------------------------
+# ---- the reference: teleop_net/model/metrics.py as of c452e77 ----------------------------------
 
 def _ref_stats(x: np.ndarray, prefix: str, unit: str, out: dict) -> None:
     """rms and max |x| per joint, over the whole run and over its second half."""

@@ -555,7 +555,7 @@ beyond the ends; one row is a constant profile. Use them by name (`--profile slo
 or by path; a generator spec works too (`--profile "sine,mean=0.6,amp=0.1,freq=0.2"`,
 `random_walk,...`, `steps,T1=0.2:0.8,hold=5`, `constant,T1=0.5,T2=0.7`).
 
-These files are generated, deterministically, by `teleop_net/profiles.py`
+These files are generated, deterministically, by `teleop_net/model/profiles.py`
 (`python -m teleop_net.model.profiles regenerate`), which writes both this folder and the package
 data copy `teleop_net/data/` (a test checks the two are identical). The varying ones are
 bounded-rate random walks sampled every 10 ms: the rate is a clipped Ornstein-Uhlenbeck
