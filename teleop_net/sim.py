@@ -36,7 +36,7 @@ from .kernels.side import SideParams, make_side_state, side_tick
 from .limits import DT, check_duration, check_seed  # DT: the seed's 1 kHz control loop
 from .model.metrics import compute_metrics, operator_reference
 from .model.metrics import load_kernels as load_metrics_kernels
-from .observe.pages import mapped
+from .pages import mapped
 from .model.profiles import Profile, profile_arrays, profile_from_spec
 from .model.robots import make_plant_params
 
@@ -205,7 +205,7 @@ class SimResult:
 
 def _touched(shape) -> np.ndarray:
     """A float64 array for the kernel to write every element of, its pages already mapped
-    (:func:`teleop_net.observe.pages.mapped`; contents unspecified). Mapped lazily, the pages would
+    (:func:`teleop_net.pages.mapped`; contents unspecified). Mapped lazily, the pages would
     fault inside the loop (BENCHMARKS.md)."""
     return mapped(shape)
 

@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 
 from teleop_net.runtime.chunks import CHUNK_TICKS, merge_chunks
-from teleop_net.runtime.link import LINK_LOG_DTYPE
+from teleop_net.observe.recording import LINK_LOG_DTYPE
 from teleop_net.observe.recording import read_run
 
 from proc_helpers import run_cli

@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 
 from teleop_net.cli import main
 from teleop_net.kernels.layout import REC_COLUMNS
-from teleop_net.runtime.link import LINK_LOG_DTYPE
+from teleop_net.observe.recording import LINK_LOG_DTYPE
 from teleop_net.observe import mcap_export as mx
 from teleop_net.observe.recording import read_run, write_run
 from teleop_net.sim import make_experiment, run_experiment

@@ -247,7 +247,7 @@ def test_recordings_do_not_depend_on_the_buffers_initial_contents(monkeypatch, f
 
 
 def test_touched_arrays_are_mapped_float64(monkeypatch):
-    from teleop_net.observe import pages
+    from teleop_net import pages
     from teleop_net import sim
     for shape in ((5000, 57), (0, 57), (10, 2)):
         a = sim._touched(shape)

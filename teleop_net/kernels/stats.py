@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from ..jit import helper, kernel, njit
-from ..observe.pages import mapped
+from ..pages import mapped
 from .layout import (
     R_A, R_CIN, R_COUT, R_E, R_EC, R_ES, R_GC, R_GS, R_NSAT, R_NVIOL, R_PCP, R_PCS, R_PCX,
     R_PSS, R_Q, R_QD, R_QR, R_SAFE, R_TAU, R_TEST, R_TEXT, R_TR, R_VI,

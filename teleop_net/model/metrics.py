@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from ..kernels.layout import REC_WIDTH
-from ..observe.pages import mapped
+from ..pages import mapped
 
 CONTACT_THRESHOLD_NM = 0.005  # tau_e above this counts as "in contact" [N m]
 

@@ -259,7 +259,7 @@ def write_mcap(path, recordings: dict, delays=None, *, link=None, lateness: dict
     Parameters
     ----------
     delays : structured (t, T1, T2) array, optional
-    link : ``link.npy`` rows (``teleop_net.runtime.link.LINK_LOG_DTYPE``), optional
+    link : ``link.npy`` rows (``teleop_net.observe.recording.LINK_LOG_DTYPE``), optional
     lateness : role -> per-tick lateness [ns] (``<role>.lateness_ns.npy``), optional
     dt : the tick [s]
     meta, config, metrics : written as text into the ``teleop_net`` metadata record
@@ -363,7 +363,7 @@ def export_run(run_dir, out=None) -> dict:
     d = Path(run["dir"])
     link = _load_optional(d / "link.npy", "link log")
     if link is not None:
-        from ..runtime.link import LINK_LOG_DTYPE
+        from .recording import LINK_LOG_DTYPE
         if link.dtype != LINK_LOG_DTYPE:
             raise InputError(str(d / "link.npy"), "dtype", "fields differ from this version's link log")
     lateness = {}

@@ -23,6 +23,11 @@ from ..kernels.layout import REC_COLUMNS, REC_WIDTH
 SCHEMA_VERSION = 1
 REC_DTYPE = np.dtype([(name, "<f8") for name in REC_COLUMNS])
 DELAY_DTYPE = np.dtype([("t", "<f8"), ("T1", "<f8"), ("T2", "<f8")])
+# ``link.npy`` of a run folder: one row per packet the link saw (docs/recordings.md)
+LINK_LOG_DTYPE = np.dtype([
+    ("dir", "<i1"), ("seq", "<i8"), ("t_arrival", "<f8"), ("t_due", "<f8"),
+    ("t_sent", "<f8"), ("flags", "<i8"),
+])
 
 
 def as_structured(rec: np.ndarray) -> np.ndarray:

@@ -386,7 +386,7 @@ def timeline(summary: dict) -> list[dict]:
 def merge_run(run_dir: Path, exp, site, netem) -> dict:
     """Per-role summaries and recordings of a run folder -> merged metrics (written too)."""
     from .chunks import merge_chunks
-    from .link import LINK_LOG_DTYPE
+    from ..observe.recording import LINK_LOG_DTYPE
     from ..model.metrics import compute_metrics, operator_reference
     from ..observe.recording import as_plain, write_run
     from ..sim import SCENARIOS

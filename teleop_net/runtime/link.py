@@ -46,12 +46,9 @@ from ..net import codec
 from .chunks import ChunkWriter, merge_chunks
 from ..kernels import delayline as dlk
 from ..model.profiles import Profile, profile_arrays
+from ..observe.recording import LINK_LOG_DTYPE
 from .rtloop import ControlListener, log, try_sched_fifo
 
-LINK_LOG_DTYPE = np.dtype([
-    ("dir", "<i1"), ("seq", "<i8"), ("t_arrival", "<f8"), ("t_due", "<f8"),
-    ("t_sent", "<f8"), ("flags", "<i8"),
-])
 DIRS = ("m2s", "s2m")
 TELEMETRY_PERIOD_S = 0.05
 POLL_S = 200e-6           # longest wait between polls of the arrival queues [s]
