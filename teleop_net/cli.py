@@ -43,6 +43,9 @@ def _add_experiment_flags(p):
     p.add_argument("--profile", default="slow_varying",
                    help="delay profile: a shipped name, a CSV path or a generator spec")
     p.add_argument("--scenario", default="free", choices=None, help="free | contact")
+    p.add_argument("--operator", default=None,
+                   help="operator model: sine[,amp=..,freq=..] | push[,...] | moves[,amp=..,"
+                        "move=..,hold=..] | file:PATH (default: sine for free, push for contact)")
     p.add_argument("--duration", default="20", help="seconds of simulated time")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--netem", default=None, help='netem-style spec, e.g. "delay 10ms 2ms loss 1%%"')
@@ -70,10 +73,11 @@ def cmd_sim(args) -> int:
     from .recording import write_run
     from .sim import make_experiment, run_experiment
     exp = make_experiment(args.controller, args.profile, args.scenario, _duration(args.duration),
-                          args.seed, _netem(args.netem))
+                          args.seed, _netem(args.netem), operator=args.operator)
     res = run_experiment(exp)
     config = {"controller": exp.controller.describe(), "profile": exp.profile.name,
               "profile_source": exp.profile.source, "scenario": exp.scenario,
+              "operator": exp.operator_spec.describe(),
               "duration_s": exp.duration, "seed": exp.seed, "dt_s": exp.dt,
               "netem": args.netem}
     if args.out:
@@ -98,9 +102,17 @@ def cmd_paper(args) -> int:
     err = Console(stderr=True)
     # the shipped sweep spec teleop_net/data/paper_sweep.toml, on the sweep machinery
     from .limits import check_seed
+    from .paper import gravity_policies, update_file
+    gravity_policies(args.gravity)   # bad input before anything runs
+    if args.update and not Path(args.update).is_file():
+        raise InputError(args.update, "--update", "no such file")
     rows = run_paper(_duration(args.duration), check_seed(args.seed, "--seed"), workers=args.workers,
-                     scheduler=args.scheduler, out=args.out, show_progress=True)
+                     scheduler=args.scheduler, out=args.out, show_progress=True,
+                     gravity=args.gravity)
     md = markdown_table(rows)
+    if args.update:
+        done = update_file(args.update, rows)
+        err.print(f"updated {args.update}: the generated table(s) of gravity {', '.join(done)}")
     if args.out:
         out = Path(args.out)
         (out / "paper.md").write_text(md + "\n")
@@ -114,7 +126,7 @@ def cmd_paper(args) -> int:
                     pb.advance(task)
     if args.json:
         _print_json({"rows": [{k: r[k] for k in ("experiment", "profile", "scenario", "controller",
-                                                  "headline", "metrics")} for r in rows]})
+                                                  "gravity", "headline", "metrics")} for r in rows]})
     elif args.markdown:
         print(md)
     else:
@@ -194,6 +206,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown")
+    p.add_argument("--gravity", default="on",
+                   help="gravity policy of every controller: on (model-based compensation, the "
+                        "default) | off (none) | both (side by side)")
+    p.add_argument("--update", default=None, metavar="FILE",
+                   help="rewrite FILE's generated tables in place (docs/findings.md: its "
+                        "'<!-- begin generated: ... -->' regions of the policies run)")
     p.add_argument("--out", default=None, help="write paper.md and one run folder per row")
     p.add_argument("--no-figures", action="store_true", help="with --out: skip the report figures")
     p.add_argument("--workers", type=int, default=None,

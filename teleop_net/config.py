@@ -31,7 +31,9 @@ Schema (every table and field optional except ``name``; unknown ones are errors)
 Paths are relative to the site file's folder. Certificate, key and dictionary files are
 checked when a role's session is opened (:func:`check_files`, naming the file, field and
 path), so a host holds only the keys of the roles it runs.
-    [experiment]  controller, profile, scenario (str), duration_s (float > 0), seed (int >= 0)
+    [experiment]  controller, profile, scenario (str), duration_s (float > 0), seed (int >= 0),
+                  operator (str: sine,... | push,... | moves,... | file:PATH; absent = the
+                  scenario's: sine for free, push for contact)
     [link]        netem (str, netem-style spec; absent = none), order (str)
     [[bridge]]    src (key expression), dst (key prefix), profile (spec), netem (spec):
                   one rule of ``teleop-net link`` in bridge mode (teleop_net.bridge)
@@ -159,6 +161,7 @@ class ExperimentConf:
     scenario: str = "free"
     duration_s: float = 20.0
     seed: int = 0
+    operator: str | None = None   # operator model spec (teleop_net.model.operators); None: the scenario's
 
 
 @dataclass(frozen=True)
@@ -337,6 +340,11 @@ ORDERS = ("fifo", "reorder")       # teleop_net.netem.ORDERS
 def _parse_controller(s: str) -> None:
     from .controllers import parse_controller
     parse_controller(s, where=repr(s))
+
+
+def _parse_operator(s: str) -> None:
+    from .model.operators import parse_operator
+    parse_operator(s, where=repr(s))
 
 
 def _load_profile(s: str) -> None:
@@ -518,7 +526,8 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
             "profile": lambda w2, y: v.parsed(w2, y, _load_profile),
             "scenario": lambda w2, y: v.choice(w2, y, SCENARIOS),
             "duration_s": lambda w2, y: _duration(v, w2, y),
-            "seed": lambda w2, y: v.int_(w2, y, 0, 2**63 - 1)})),
+            "seed": lambda w2, y: v.int_(w2, y, 0, 2**63 - 1),
+            "operator": lambda w2, y: v.parsed(w2, y, _parse_operator)})),
         "link": lambda w, x: LinkConf(**_fields(v, w, x, {
             "netem": lambda w2, y: (v.parsed(w2, y.strip(), _parse_netem) if v.str_(w2, y, empty=True).strip()
                                     else None),

@@ -3,7 +3,8 @@
 Names: ``proposed`` (the seed), ``wave-tdpa`` (the authors' earlier scheme, ref [20]),
 ``pd-d`` (PD+d, ref [17]) and ``wave`` (Niemeyer-Slotine). Every parameter has a default
 taken from the seed's section 5 where it prints one; the others are choices documented in
-docs/model.md. One parameter set serves all experiments.
+docs/model.md. One parameter set serves all experiments, and the four controllers share
+one gravity policy (:data:`GRAVITY_POLICY`) and one prescribed envelope (A0, Ainf, L, H).
 
 Units: the printed gains are read as controller units with ``torque_unit`` = 1e-3 N m per
 unit (OpenHaptics' joint-torque command is in mN m; docs/model.md "Units"), while r keeps
@@ -26,11 +27,19 @@ _COMMON = {
     "delta": (L.CP_DELTA, 1.0, "delta of r = qd + delta q - k tau* (6)-(7) [1/s]"),
     "k_m": (L.CP_K_SELF, 1.0, "k_m of (6) [rad/(s N m)]"),
     "k_s": (L.CP_K_OTHER, 1.0, "k_s of (7) [rad/(s N m)]"),
-    "grav_comp": (L.CP_GRAV_COMP, 0.0, "1: model-based gravity compensation"),
+    "grav_comp": (L.CP_GRAV_COMP, 1.0,
+                  "1: model-based gravity compensation g(q) of the nominal plant (every "
+                  "controller's default: GRAVITY_POLICY); 0: none"),
     "ideal_sensor": (L.CP_IDEAL_SENSOR, 0.0, "1: tau* = true torque (no force observer)"),
     "fo_gain": (L.CP_FO_GAIN, 100.0, "momentum force-observer gain K_O [1/s]"),
     "n_sub": (L.CP_N_SUB, 1.0, "plant RK4 substeps per 1 ms tick (error per tick: tests/test_plant.py)"),
     "safe_damp": (L.CP_SAFE_DAMP, 3.0, "safe-state damping [unit s/rad]"),
+    # the prescribed envelope (26)-(27): the PPC's when its term is on, and for every
+    # controller the envelope that ppc_violations / e_over_A_max are counted against
+    "L": (L.CP_L_PPC, 0.2, "envelope convergence rate L [1/s] (27)"),
+    "A0": (L.CP_A0, 2.0, "envelope A(0) (27)"),
+    "Ainf": (L.CP_AINF, 0.2, "envelope A(inf) (27)"),
+    "H": (L.CP_H_PPC, 0.5, "envelope asymmetry H (26) (not printed: chosen)"),
 }
 _WAVE_TDPA = {
     "b": (L.CP_B_WAVE, 2.5, "wave impedance b (33)-(34)"),
@@ -40,7 +49,8 @@ _WAVE_TDPA = {
     "observer": (L.CP_OBSERVER, float(L.OBS_EXACT), "exact | paper channel observers"),
     "eps": (L.CP_EPS, -1.0, "eps_1,2 of (41)-(42); -1: estimated T' clipped to <= 1 (ref [20])"),
     "gain_cap": (L.CP_GAIN_CAP, math.inf, "cap on passivity gains (inf: none, invariant kept)"),
-    "floor": (L.CP_NORM_FLOOR, 1e-9, "floor on squared norms in the gain divisions"),
+    "floor": (L.CP_NORM_FLOOR, 1e-30,
+              "floor on squared norms in the gain divisions (below it P* = P (1 - |r|^2/floor))"),
     "Lambda": (L.CP_LAMBDA, 0.2, "fuzzy adaptation gain Lambda (61)-(62)"),
     "theta_max": (L.CP_THETA_MAX, 500.0, "fuzzy weight projection bound [unit]"),
     "leak": (L.CP_LEAK, 0.0, "fuzzy sigma-modification leakage [1/s]"),
@@ -51,10 +61,6 @@ _WAVE_TDPA = {
 }
 _PPC = {
     "d": (L.CP_D_PPC, 4.0, "PPC gain d_m = d_s (55)-(56)"),
-    "L": (L.CP_L_PPC, 0.2, "envelope convergence rate L [1/s] (27)"),
-    "A0": (L.CP_A0, 2.0, "envelope A(0) (27)"),
-    "Ainf": (L.CP_AINF, 0.2, "envelope A(inf) (27)"),
-    "H": (L.CP_H_PPC, 0.5, "envelope asymmetry H (26) (not printed: chosen)"),
     "x_clip": (L.CP_X_CLIP, 1e-3, "PPC keeps e/A this far inside the envelope"),
     "ppc_gmax": (L.CP_PPC_GMAX, -1.0,
                  "PPC slope limit [unit per unit e]; -1: J_min/(h torque_unit) of the plant; inf: none"),
@@ -88,9 +94,17 @@ REGISTRY = {
     "proposed": (L.CTRL_PROPOSED, {**_COMMON, **_WAVE_TDPA, **_PPC}, {}),
     "wave-tdpa": (L.CTRL_WAVE_TDPA, {**_COMMON, **_WAVE_TDPA, **_PPC},
                   {"ppc": 0.0, "side_pc": 0.0}),
-    "pd-d": (L.CTRL_PD_D, {**_COMMON, **_PD_D}, {"grav_comp": 1.0}),
-    "wave": (L.CTRL_WAVE, {**_COMMON, **_WAVE}, {"grav_comp": 1.0}),
+    "pd-d": (L.CTRL_PD_D, {**_COMMON, **_PD_D}, {}),
+    "wave": (L.CTRL_WAVE, {**_COMMON, **_WAVE}, {}),
 }
+# [choice] One gravity policy for all four controllers: model-based gravity compensation
+# g(q) of the nominal plant on both sides (``grav_comp=1``, the default of every controller;
+# ``grav_comp=0`` per controller, or ``teleop-net paper --gravity off|both``). Gravity sag
+# is not what the coupling schemes are compared on (with it off, wave-TDPA's worst joint is
+# joint 2 sagging under gravity), and a haptic master and a slave arm are gravity
+# compensated in practice; the seed's fuzzy approximators then learn the model error only.
+GRAVITY_POLICY = "on"
+GRAVITY = {"on": 1.0, "off": 0.0}
 _ENUMS = {"observer": {"exact": L.OBS_EXACT, "paper": L.OBS_PAPER}}
 
 

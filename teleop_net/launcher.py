@@ -116,6 +116,8 @@ def _child_cmd(role: str, args, run_id: str, run_dir: Path, site_path: Path,
             cmd.append("--join")
     else:
         cmd += ["--controller", args.controller, "--scenario", args.scenario]
+        if getattr(args, "operator", None):
+            cmd += ["--operator", args.operator]
     if getattr(args, "no_fifo", False):
         cmd.append("--no-fifo")
     if getattr(args, "watchdog_ms", None) is not None and role != "link":
@@ -129,7 +131,8 @@ def run_local(args) -> dict:
     from .sim import make_experiment
 
     exp = make_experiment(args.controller, args.profile, args.scenario, float(args.duration),
-                          args.seed)   # validates the experiment before anything starts
+                          args.seed, operator=getattr(args, "operator", None))
+    # (validates the experiment before anything starts)
     if args.netem:
         from .netem import parse_netem
         parse_netem(args.netem, where="--netem")
@@ -140,6 +143,12 @@ def run_local(args) -> dict:
     run_id = args.run_id or new_run_id()
     site = config.load_site(args.site) if args.site else config.default_site()
     site = config.for_local_run(site, run_id)
+    if getattr(args, "operator", None) is None and site.experiment.operator:
+        # the site's operator model: the roles read it from the site; the merge needs it too
+        from dataclasses import replace as _replace
+        from .model.operators import parse_operator
+        exp = _replace(exp, operator=parse_operator(site.experiment.operator,
+                                                    where="[experiment] operator"))
     run_dir = Path(args.runs_dir or site.record_dir) / run_id
     run_dir.mkdir(parents=True, exist_ok=True)
     site_path = run_dir / "site.toml"
@@ -373,9 +382,9 @@ def merge_run(run_dir: Path, exp, site, netem) -> dict:
     """Per-role summaries and recordings of a run folder -> merged metrics (written too)."""
     from .chunks import merge_chunks
     from .link import LINK_LOG_DTYPE
-    from .metrics import compute_metrics, operator_reference
+    from .metrics import compute_metrics
     from .recording import as_plain, write_run
-    from .sim import SCENARIOS
+    from .sim import operator_reference_for
 
     out: dict = {}
     roles = {}
@@ -397,7 +406,7 @@ def merge_run(run_dir: Path, exp, site, netem) -> dict:
         metrics: dict = {}
         if len(recs) == 2:  # metrics over the ticks both sides ran
             n = min(len(recs["master"]), len(recs["slave"]))
-            q_ref = operator_reference(SCENARIOS[exp.scenario], n, exp.dt)
+            q_ref = operator_reference_for(exp, n)
             metrics = compute_metrics(recs["master"][:n], recs["slave"][:n], delays[:n], exp.dt, q_ref)
         for role in ROLES:
             rs = roles.get(role) or {}
@@ -412,7 +421,7 @@ def merge_run(run_dir: Path, exp, site, netem) -> dict:
         if len(recs) == 2:
             out["metrics"] = metrics
         config_d = {"controller": exp.controller.describe(), "profile": exp.profile.name,
-                    "scenario": exp.scenario, "duration_s": exp.duration, "seed": exp.seed,
+                    "scenario": exp.scenario, "operator": exp.operator_spec.describe(), "duration_s": exp.duration, "seed": exp.seed,
                     "netem": netem, "site": site.name, "run_id": site.run_id}
         # every role's recording in full (a role that died early is shorter)
         write_run(run_dir, "run", config_d, metrics, recs, delays, exp.dt)

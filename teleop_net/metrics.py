@@ -54,12 +54,15 @@ def operator_reference(scenario: int, n: int, dt: float, hp: np.ndarray | None =
     ``hp``: human parameters (default ``make_human_params(scenario)``)."""
     from .kernels.operator import (
         HP_AMP, HP_FREQ, HP_PHASE, HP_Q_HOME, HP_Q_PUSH, HP_SCENARIO, HP_T_MOVE, HP_T_OFF,
-        HP_T_ON, HP_T_RAMP, SCENARIO_CONTACT, make_human_params,
+        HP_T_ON, HP_T_RAMP, OP_TABLE, SCENARIO_CONTACT, make_human_params, table_reference,
     )
     if hp is None:
         hp = make_human_params(scenario)
     hp = np.asarray(hp, dtype=np.float64)
     out = mapped((3, n))  # every element written below
+    if int(hp[HP_SCENARIO]) == OP_TABLE:  # a knot table: the kernel's own interpolation
+        table_reference(n, float(dt), hp, out)
+        return out.T
     t = np.arange(n, dtype=np.float64) * dt  # k * dt, as the per-tick call took it
     home = hp[HP_Q_HOME:HP_Q_HOME + 3]
     if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
@@ -200,7 +203,7 @@ def compute_metrics(rec_m: np.ndarray, rec_s: np.ndarray, delays: np.ndarray | N
         sd = np.where(std[0:3] > 1e-9, std[0:3], np.nan)
         out["master_motion_ratio"] = (std[3:6] / sd).tolist()
         out["slave_motion_ratio"] = (std[6:9] / sd).tolist()
-    # total errors against the PPC envelope
+    # total errors against the prescribed envelope A(t), every controller (PPC on or off)
     for k, name in enumerate(("master", "slave")):
         out[f"ppc_violations_{name}"] = int(side[k, ks.S_NVIOL])
         v = float(side[k, ks.S_E_OVER_A])
@@ -209,6 +212,7 @@ def compute_metrics(rec_m: np.ndarray, rec_s: np.ndarray, delays: np.ndarray | N
     # passivity: observed power and cumulative energy after control, per port
     for key, k, col in (("min_P_cm_star", 0, ks.S_MIN_PCS), ("min_P_cs_star", 1, ks.S_MIN_PCS),
                         ("min_P_m_star", 0, ks.S_MIN_PSS), ("min_P_s_star", 1, ks.S_MIN_PSS),
+                        ("min_P_m", 0, ks.S_MIN_PS), ("min_P_s", 1, ks.S_MIN_PS),
                         ("min_E_cm", 0, ks.S_MIN_EC), ("min_E_cs", 1, ks.S_MIN_EC),
                         ("min_E_m", 0, ks.S_MIN_ES), ("min_E_s", 1, ks.S_MIN_ES)):
         v = float(side[k, col])

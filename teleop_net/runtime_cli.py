@@ -17,7 +17,8 @@ def _site(args):
     from . import config
     site = config.load_site(args.site) if args.site else config.default_site()
     exp = {"controller": getattr(args, "controller", None), "profile": getattr(args, "profile", None),
-           "scenario": getattr(args, "scenario", None), "seed": getattr(args, "seed", None)}
+           "scenario": getattr(args, "scenario", None), "seed": getattr(args, "seed", None),
+           "operator": getattr(args, "operator", None)}
     if getattr(args, "duration", None) is not None:
         try:
             d = float(args.duration)
@@ -37,7 +38,8 @@ def _site(args):
 def _experiment(site):
     from .sim import make_experiment
     e = site.experiment
-    return make_experiment(e.controller, e.profile, e.scenario, e.duration_s, e.seed)
+    return make_experiment(e.controller, e.profile, e.scenario, e.duration_s, e.seed,
+                           operator=e.operator)
 
 
 def link_netem(site):
@@ -257,6 +259,7 @@ def add_commands(sub, add_experiment_flags) -> None:
         p.add_argument("--run-id", default=None)
         p.add_argument("--controller", default=None)
         p.add_argument("--scenario", default=None)
+        p.add_argument("--operator", default=None, help="operator model spec (sim --help)")
         p.add_argument("--duration", default=None)
         p.add_argument("--seed", type=int, default=None)
         p.add_argument("--out", default=None, help="recording folder (default runs/<run-id>)")

@@ -29,12 +29,13 @@ from .kernels import delayline as dlk
 from .kernels.layout import PK_SEQ, PK_WIDTH, REC_WIDTH, ROLE_MASTER, ROLE_SLAVE
 from .kernels.operator import (
     EXT_HUMAN, EXT_NONE, EXT_WALL, HP_Q_HOME, SCENARIO_CONTACT, SCENARIO_FREE,
-    make_force_observer_state, make_human_params, make_wall_params,
+    make_force_observer_state, make_wall_params,
 )
 from .kernels.side import SideParams, make_side_state, side_tick
 from .limits import DT, check_duration, check_seed  # DT: the seed's 1 kHz control loop
 from .metrics import compute_metrics, operator_reference
 from .metrics import load_kernels as load_metrics_kernels
+from .model.operators import OperatorSpec, default_operator, human_params, parse_operator
 from .pages import mapped
 from .profiles import Profile, profile_arrays, profile_from_spec
 from .robots import make_plant_params
@@ -59,19 +60,43 @@ class Experiment:
     master_plant: str = "phantom_omni"
     slave_plant: str = "phantom_desktop"
     extra: dict = field(default_factory=dict)
+    # the operator model (teleop_net.model.operators); None: the scenario's (sine / push)
+    operator: OperatorSpec | None = None
+
+    @property
+    def operator_spec(self) -> OperatorSpec:
+        """The operator model the run uses (the scenario's default when none was given)."""
+        return self.operator if self.operator is not None else default_operator(self.scenario)
 
 
 def make_experiment(controller: str = "proposed", profile: str = "slow_varying",
                     scenario: str = "free", duration: float = 20.0, seed: int = 0,
-                    netem=None) -> Experiment:
-    """Parse and validate user input into an :class:`Experiment` (raises InputError)."""
+                    netem=None, operator=None) -> Experiment:
+    """Parse and validate user input into an :class:`Experiment` (raises InputError).
+    ``operator``: an operator spec string (``sine,...``, ``moves,...``, ``file:PATH``), an
+    :class:`OperatorSpec`, or None (the scenario's default)."""
     spec = parse_controller(controller)
     prof = profile_from_spec(profile)   # a shipped name, a CSV path or a generator spec
     if scenario not in SCENARIOS:
         raise InputError("--scenario", scenario, "must be free or contact")
     duration = check_duration(duration, "--duration")
     seed = check_seed(seed, "--seed")
-    return Experiment(spec, prof, scenario, duration, seed, DT, netem)
+    if isinstance(operator, str):
+        operator = parse_operator(operator) if operator.strip() else None
+    return Experiment(spec, prof, scenario, duration, seed, DT, netem, operator=operator)
+
+
+def human_params_for(exp: Experiment) -> np.ndarray:
+    """The master's human parameters of an experiment: the one source of its operator's
+    q_ref(t), for the lockstep simulator, the real-time master and the metrics alike."""
+    return human_params(exp.operator_spec, exp.duration)
+
+
+def operator_reference_for(exp: Experiment, n: int, hp: np.ndarray | None = None) -> np.ndarray:
+    """The operator's q_ref at the first n ticks of an experiment [rad], shape (n, 3)."""
+    if hp is None:
+        hp = human_params_for(exp)
+    return operator_reference(SCENARIOS[exp.scenario], n, exp.dt, hp)
 
 
 @dataclass
@@ -83,7 +108,7 @@ class SideSetup:
 def make_sides(exp: Experiment):
     """Master and slave kernels' state and parameters for an experiment."""
     scen = SCENARIOS[exp.scenario]
-    hp = make_human_params(scen)
+    hp = human_params_for(exp)
     q0 = hp[HP_Q_HOME:HP_Q_HOME + 3].copy()
     x0 = np.concatenate([q0, np.zeros(3)])
     out = []
@@ -213,8 +238,8 @@ def _touched(shape) -> np.ndarray:
 THREAD_MIN_TICKS = 20_000  # runs this long compute the operator reference in a thread
 
 
-def _reference_and_metrics_kernels(scenario: int, n: int, dt: float) -> np.ndarray:
-    q_ref = operator_reference(scenario, n, dt)
+def _reference_and_metrics_kernels(exp: Experiment, n: int, hp: np.ndarray) -> np.ndarray:
+    q_ref = operator_reference_for(exp, n, hp)
     load_metrics_kernels()
     return q_ref
 
@@ -277,8 +302,9 @@ def run_experiment(exp: Experiment) -> SimResult:
     # the operator's reference depends on the scenario and the ticks only: numpy computes
     # it on another core while the kernel runs (both release the GIL), and the metrics'
     # kernels load from the cache meanwhile
-    q_ref = _in_thread(_reference_and_metrics_kernels, SCENARIOS[exp.scenario], n, exp.dt) \
-        if n >= THREAD_MIN_TICKS else operator_reference(SCENARIOS[exp.scenario], n, exp.dt)
+    hp = master.params.ext_p
+    q_ref = _in_thread(_reference_and_metrics_kernels, exp, n, hp) \
+        if n >= THREAD_MIN_TICKS else operator_reference_for(exp, n, hp)
     _lockstep(n, exp.dt, chunk, master.state, master.params, slave.state, slave.params, pt, pT1, pT2,
               fwd, bwd, nm_f, nm_b, rng_f, rng_b, plan_f, plan_b, float(PACKET_BYTES),
               rx_m, rx_s, seq_buf, rel_buf, flag_buf, tx_s, rec_m, rec_s, delays, cursor, tx_hold)

@@ -25,6 +25,7 @@ Spec format::
     profile = ["slow_varying", "sine,mean=0.3,amp=0.1"]
     scenario = ["free", "contact"]
     netem = ["none", "delay 5ms 1ms loss 1%"]
+    operator = ["sine", "moves,amp=0.1"]
     [grid.params]               # controller parameters; each applies to the controllers
     H = [0.3, 0.5, 0.7]         # of the grid that have it
     beta = {start = 1, stop = 5, num = 5}
@@ -35,11 +36,10 @@ default) or ``{start, stop, num}``; in a random sample also ``{min, max}`` (unif
 draws each axis independently. Experiments that come out equal (the same ``exp_id``) run
 once.
 
-Operator-model parameters: :func:`teleop_net.kernels.operator.make_human_params` has them
-(K_h, B_h, amplitudes, frequencies, contact timing), but an :class:`~teleop_net.sim.Experiment`
-does not carry them yet (the simulator always uses the defaults), so an ``operator`` axis
-is accepted only once :func:`~teleop_net.sim.make_experiment` takes an ``operator``
-argument; until then it is an error that says so.
+An ``operator`` axis holds operator-model specs (:mod:`teleop_net.model.operators`:
+``sine,amp=..,freq=..``, ``push,...``, ``moves,amp=..,move=..,hold=..``, ``file:PATH``);
+absent, each scenario's default (sine for free, push for contact), and the experiment's
+hash is the one it had before the axis existed. A file's hash is that of its samples.
 
 Running (:func:`run_sweep`): experiments go to dask.distributed in batches, to a
 ``LocalCluster`` of worker processes (one thread each) or to an existing scheduler. Each
@@ -58,7 +58,6 @@ lock) the simulator's kernels when the worker starts, from the numba cache on di
 from __future__ import annotations
 
 import hashlib
-import inspect
 import itertools
 import json
 import math
@@ -82,7 +81,7 @@ GRID_KEYS = {"label", "params", "samples", *AXES}
 DEFAULTS = {"profile": "slow_varying", "scenario": "free", "netem": None, "duration": 20.0,
             "seed": 0, "operator": None, "controller": "proposed"}
 SPEC_COLUMNS = ("exp_id", "index", "label", "controller", "controller_name", "profile",
-                "scenario", "duration_s", "seed", "netem")
+                "scenario", "duration_s", "seed", "netem", "operator")
 META_COLUMNS = ("error", "elapsed_s", "worker")
 
 
@@ -137,12 +136,13 @@ class Point:
     duration: float
     seed: int
     netem: str | None
+    operator: str | None = None  # operator model spec; None: the scenario's default
 
     def columns(self) -> dict:
         d = {"exp_id": self.exp_id, "index": self.index, "label": self.label,
              "controller": self.controller, "controller_name": self.controller_name,
              "profile": self.profile, "scenario": self.scenario, "duration_s": self.duration,
-             "seed": self.seed, "netem": self.netem}
+             "seed": self.seed, "netem": self.netem, "operator": self.operator}
         for k, v in self.params:
             d[f"ctrl.{k}"] = v
         return d
@@ -223,11 +223,6 @@ def _check_axis_values(where: str, ax: Axis) -> None:
             raise InputError(where, ax.name, f"{v!r} must be free or contact")
 
 
-def _operator_supported() -> bool:
-    from .sim import make_experiment
-    return "operator" in inspect.signature(make_experiment).parameters
-
-
 def load_spec(path, overrides: dict | None = None) -> SweepSpec:
     """Read and validate a sweep spec (TOML). ``overrides``: axis name -> value(s) that
     replace the spec's in every grid (``teleop-net paper --duration/--seed``)."""
@@ -297,9 +292,6 @@ def _parse_grid(where: str, g: dict, mode: str) -> Grid:
         if name in g:
             _check_axis_values(where, ax)
         axes.append(ax)
-    if "operator" in g and not _operator_supported():
-        raise InputError(where, "operator", "operator models are not selectable in the "
-                         "simulator yet (make_experiment takes no operator); remove the axis")
     params = g.get("params", {})
     if not isinstance(params, dict):
         raise InputError(where, "params", "must be a table of controller parameters")
@@ -375,6 +367,16 @@ class _Validator:
                 self.cache[key] = parse_netem(s, where=f"{self.where}: netem").describe()
         return self.cache[key]
 
+    def operator(self, s):
+        key = ("operator", s)
+        if key not in self.cache:
+            if s is None:
+                self.cache[key] = None
+            else:
+                from .model.operators import parse_operator
+                self.cache[key] = parse_operator(s, where=f"{self.where}: operator").canonical()
+        return self.cache[key]
+
     def controller(self, s: str, spec) -> list:
         key = ("controller", s)
         if key not in self.cache:
@@ -441,14 +443,16 @@ def expand(spec: SweepSpec) -> list[Point]:
             canonical = {"controller": val.controller(ctrl, parsed),
                          "profile": val.profile(base["profile"]), "scenario": base["scenario"],
                          "duration": repr(dur), "seed": seed, "netem": val.netem(netem)}
-            if base.get("operator") is not None:
-                canonical["operator"] = base["operator"]
+            operator = base.get("operator")
+            if operator is not None:
+                canonical["operator"] = val.operator(operator)
             eid = experiment_id(canonical)
             if eid in seen:
                 continue
             seen.add(eid)
             points.append(Point(len(points), eid, grid.label, ctrl, parsed.name, applied,
-                                str(base["profile"]), base["scenario"], dur, seed, netem))
+                                str(base["profile"]), base["scenario"], dur, seed, netem,
+                                operator))
             if len(points) > 100 * MAX_WITHOUT_YES:
                 raise InputError(where, "sweep", f"more than {100 * MAX_WITHOUT_YES} experiments")
     return points
@@ -484,14 +488,14 @@ def run_point(point: Point, run_dir: str | None = None):
             from .netem import parse_netem
             netem = parse_netem(point.netem)
         exp = make_experiment(point.controller, _profile(point.profile), point.scenario,
-                              point.duration, point.seed, netem)
+                              point.duration, point.seed, netem, operator=point.operator)
         res = run_experiment(exp)
         if run_dir:
             from .recording import write_run
             config = {"controller": point.controller, "profile": point.profile,
                       "profile_source": exp.profile.source, "scenario": point.scenario,
                       "duration_s": exp.duration, "seed": point.seed, "dt_s": exp.dt,
-                      "netem": point.netem}
+                      "netem": point.netem, "operator": exp.operator_spec.describe()}
             write_run(run_dir, "sim", config, res.metrics,
                       {"master": res.rec_m, "slave": res.rec_s}, res.delays, exp.dt)
         return res.metrics, None, time.perf_counter() - t0

@@ -9,7 +9,7 @@ import pytest
 
 from teleop_net import metrics
 from teleop_net.kernels.layout import (
-    R_COUT, R_CIN, R_E, R_EC, R_ES, R_GC, R_GS, R_NSAT, R_NVIOL, R_PCP, R_PCS, R_PCX, R_PSS,
+    R_COUT, R_CIN, R_E, R_EC, R_ES, R_GC, R_GS, R_NSAT, R_NVIOL, R_PCP, R_PCS, R_PCX, R_PS, R_PSS,
     R_Q, R_QD, R_QR, R_TAU, R_TEST, R_TEXT, R_TR, R_VI, R_A, R_SAFE, REC_WIDTH,
 )
 from teleop_net.kernels.operator import (
@@ -88,13 +88,15 @@ def ref_compute_metrics(rec_m: np.ndarray, rec_s: np.ndarray, delays: np.ndarray
         A = r[:, R_A:R_A + 1]
         if n and np.all(A > 0):
             out[f"e_over_A_max_{side}"] = float(np.nanmax(np.abs(r[:, R_E:R_E + 3]) / A))
-        else:  # controllers without PPC have no envelope
+        else:  # a recording without an envelope (A <= 0 or NaN somewhere)
             out[f"e_over_A_max_{side}"] = math.nan
     # passivity: observed power and cumulative energy after control, per port
     out["min_P_cm_star"] = _ref_finite_min(m[:, R_PCS])
     out["min_P_cs_star"] = _ref_finite_min(s[:, R_PCS])
     out["min_P_m_star"] = _ref_finite_min(m[:, R_PSS])
     out["min_P_s_star"] = _ref_finite_min(s[:, R_PSS])
+    out["min_P_m"] = _ref_finite_min(m[:, R_PS])
+    out["min_P_s"] = _ref_finite_min(s[:, R_PS])
     out["min_E_cm"] = _ref_finite_min(m[:, R_EC])
     out["min_E_cs"] = _ref_finite_min(s[:, R_EC])
     out["min_E_m"] = _ref_finite_min(m[:, R_ES])

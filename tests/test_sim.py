@@ -69,9 +69,14 @@ def test_passivity_invariant_over_random_delay_profiles(knots, loss, order, ctrl
     prof = _random_profile(np.array(knots), 3.0)
     nm = dlk.make_netem_params(loss=loss, order=order, dup=0.05)
     res = run_experiment(_exp(ctrl, prof, duration=2.5, seed=seed, netem=nm))
+    side_pc = ctrl.startswith("proposed")   # wave-tdpa: no master/slave passivity controller
     for rec in (res.rec_m, res.rec_s):
         for col in (R_PCS, R_PSS, R_EC, R_ES):
             x = rec[:, col]
+            if col in (R_PSS, R_ES) and not side_pc:
+                # no controlled port: P_side_star and E_side undefined (docs/metrics.md)
+                assert np.all(np.isnan(x))
+                continue
             assert np.all(np.isfinite(x))
             tol = 1e-9 * (1.0 + np.max(np.abs(x)))
             assert x.min() >= -tol, (col, x.min())

@@ -34,19 +34,20 @@ import math
 
 import numpy as np
 
-from teleop_net.jit import model_helper, njit
+from teleop_net.jit import model_helper, model_kernel, njit
 
 # External model kinds.
 EXT_NONE = 0
 EXT_HUMAN = 1
 EXT_WALL = 2
 
-# Human scenarios (HP_SCENARIO).
-SCENARIO_FREE = 0
-SCENARIO_CONTACT = 1
+# Human scenarios (HP_SCENARIO): the kind of the operator's reference q_ref(t).
+SCENARIO_FREE = 0     # operator "sine": smooth multi-joint sinusoids
+SCENARIO_CONTACT = 1  # operator "push": joint 1 pushed past the wall and withdrawn
+OP_TABLE = 2          # operators "moves" and "file:PATH": a knot table (HP_TAB_*)
 
 # Human parameter layout (hp).
-HP_SCENARIO = 0  # SCENARIO_FREE or SCENARIO_CONTACT (stored as float)
+HP_SCENARIO = 0  # SCENARIO_FREE, SCENARIO_CONTACT or OP_TABLE (stored as float)
 HP_KH = 1  # 3: arm stiffness K_h, N m/rad
 HP_BH = 4  # 3: arm damping B_h, N m s/rad
 HP_Q_HOME = 7  # 3: home posture, rad
@@ -59,6 +60,14 @@ HP_T_OFF = 21  # contact: time the operator starts to withdraw, s
 HP_T_MOVE = 22  # contact: duration of the approach and of the withdrawal, s
 HP_Q_PUSH = 23  # contact: joint-1 reference while pushing (beyond the wall), rad
 N_HUMAN_PARAMS = 24
+# A knot table (kind OP_TABLE) follows the fixed part: N knots t_0 < ... < t_{N-1} (s),
+# then q_1, q_2, q_3 at the knots (N each, rad). q_ref holds q(t_0) before t_0 and
+# q(t_{N-1}) after t_{N-1}; between knots it is linear (HP_TAB_SMOOTH = 0, a recorded
+# reference) or a quintic blend with zero velocity and acceleration at the knots (1:
+# point-to-point moves). Built by :func:`make_table_human_params`.
+HP_TAB_N = 24       # number of knots N >= 2
+HP_TAB_SMOOTH = 25  # 1: quintic blend between knots, 0: linear
+HP_TAB = 26         # N knot times, then 3 N knot positions
 
 # Wall (environment) parameter layout (ep).
 EP_Q_WALL = 0  # wall position on joint 1 of the slave, rad
@@ -136,6 +145,43 @@ def make_human_params(
     return hp
 
 
+def make_table_human_params(t, q, smooth: bool, **kw) -> np.ndarray:
+    """Human parameters whose reference is a knot table (kind :data:`OP_TABLE`).
+
+    Parameters
+    ----------
+    t : array, shape (N,)
+        Knot times, s, strictly increasing, N >= 2.
+    q : array, shape (N, 3)
+        Joint angles at the knots, rad.
+    smooth : bool
+        Quintic blend between knots (True) or linear interpolation (False).
+    **kw
+        ``k_h``, ``b_h`` of :func:`make_human_params` (``q_home`` is set to q[0]: the
+        plants start where the reference starts).
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 array of length ``N_HUMAN_PARAMS + 2 + 4 N``.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
+    n = len(t)
+    if n < 2 or q.shape[0] != n or not np.all(np.diff(t) > 0.0):
+        raise ValueError("a knot table needs N >= 2 strictly increasing times and N x 3 angles")
+    base = make_human_params(SCENARIO_FREE, q_home=tuple(q[0]), **kw)
+    hp = np.zeros(HP_TAB + 4 * n)
+    hp[:N_HUMAN_PARAMS] = base
+    hp[HP_SCENARIO] = float(OP_TABLE)
+    hp[HP_TAB_N] = float(n)
+    hp[HP_TAB_SMOOTH] = 1.0 if smooth else 0.0
+    hp[HP_TAB:HP_TAB + n] = t
+    for j in range(3):
+        hp[HP_TAB + n * (1 + j):HP_TAB + n * (2 + j)] = q[:, j]
+    return hp
+
+
 def make_wall_params(q_wall: float = 0.3, k_wall: float = 200.0, d_wall: float = 0.05) -> np.ndarray:
     """Wall parameters (``EP_*`` layout) for the slave's joint 1.
 
@@ -180,10 +226,52 @@ def _smoothstep5(u):
     return s, ds
 
 
+@model_helper
+def _table_interval(t, hp):
+    """The knot interval of the table holding t: (i, u) with t in [t_i, t_{i+1}) and u the
+    fraction of it; i = -1 before the first knot, N - 1 from the last on (u = 0)."""
+    n = int(hp[HP_TAB_N])
+    if t < hp[HP_TAB]:
+        return -1, 0.0
+    if t >= hp[HP_TAB + n - 1]:
+        return n - 1, 0.0
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:  # bisection: t_lo <= t < t_hi
+        mid = (lo + hi) // 2
+        if hp[HP_TAB + mid] <= t:
+            lo = mid
+        else:
+            hi = mid
+    t0 = hp[HP_TAB + lo]
+    return lo, (t - t0) / (hp[HP_TAB + lo + 1] - t0)
+
+
+@model_helper
+def _table_joint(hp, j, i, u):
+    """Angle (rad) and velocity (rad/s) of joint j in knot interval i at fraction u."""
+    n = int(hp[HP_TAB_N])
+    qb = HP_TAB + n * (1 + j)
+    if i < 0:
+        return hp[qb], 0.0
+    if i >= n - 1:
+        return hp[qb + n - 1], 0.0
+    dq = hp[qb + i + 1] - hp[qb + i]
+    span = hp[HP_TAB + i + 1] - hp[HP_TAB + i]
+    if hp[HP_TAB_SMOOTH] > 0.0:
+        s, ds = _smoothstep5(u)
+    else:
+        s, ds = u, 1.0
+    return hp[qb + i] + dq * s, dq * ds / span
+
+
 @njit(_nrt=False)
 def _human_ref_joint(t, hp, j):
     """Reference angle (rad) and velocity (rad/s) of joint j at time t (s)."""
     home = hp[HP_Q_HOME + j]
+    if int(hp[HP_SCENARIO]) == OP_TABLE:
+        i, u = _table_interval(t, hp)
+        return _table_joint(hp, j, i, u)
     if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
         if j != 0:
             return home, 0.0
@@ -231,6 +319,9 @@ def human_reference(t, hp, q_ref_out, qd_ref_out):
 def human_reference_q(t, hp):
     """The reference angles q_ref(t) only (rad), as a tuple: what the plant's RK4 stages
     need (:func:`human_reference` also gives q_ref'); same expressions, no cosines."""
+    if int(hp[HP_SCENARIO]) == OP_TABLE:
+        i, u = _table_interval(t, hp)
+        return _table_joint(hp, 0, i, u)[0], _table_joint(hp, 1, i, u)[0], _table_joint(hp, 2, i, u)[0]
     home0 = hp[HP_Q_HOME]
     home1 = hp[HP_Q_HOME + 1]
     home2 = hp[HP_Q_HOME + 2]
@@ -287,7 +378,7 @@ def human_reference_q3(t, hh, h, hp):
     (a short series, exact to round-off: 3 libm sincos instead of 9 sin). The phase of the
     printed form is itself rounded (|2 pi f t + phase| ulp, 1.4e-14 rad at t = 60 s), so the
     two forms agree to that round-off (tests/test_operator.py)."""
-    if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
+    if int(hp[HP_SCENARIO]) != SCENARIO_FREE:
         return human_reference_q(t, hp), human_reference_q(t + hh, hp), human_reference_q(t + h, hp)
     w_a, w_m, w_b = _ref_weights3(t, hh, h, hp)
     om0, om1, om2, ph0, ph1, ph2 = _ref_phases(t, hp)
@@ -330,7 +421,7 @@ def human_reference_q3_carry(t, hh, h, hp, c, base):
     phases are the carried ones (to ~1e-14 relative), instead of three libm sincos; every
     :data:`HREF_RESYNC` steps, on any jump in time or change of parameters, and with a
     zeroed ``c``, libm again. Same values as :func:`human_reference_q3` to a few ulp."""
-    if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
+    if int(hp[HP_SCENARIO]) != SCENARIO_FREE:
         return human_reference_q3(t, hh, h, hp)
     w_a, w_m, w_b = _ref_weights3(t, hh, h, hp)
     om0, om1, om2, ph0, ph1, ph2 = _ref_phases(t, hp)
@@ -359,6 +450,17 @@ def human_reference_q3_carry(t, hh, h, hp, c, base):
     c[base + HREF_SC + 5] = cb2
     c[base + HREF_N] = n + 1.0 if ok else 1.0
     return (a0, a1, a2), (m0, m1, m2), (b0, b1, b2)
+
+
+@model_kernel
+def table_reference(n, dt, hp, out):
+    """q_ref at the n ticks t = k dt of a knot-table reference (kind :data:`OP_TABLE`) into
+    ``out`` (3, n) [rad]: :func:`human_reference_q`, tick by tick (the metrics' q_ref)."""
+    for k in range(n):
+        q0, q1, q2 = human_reference_q(k * dt, hp)
+        out[0, k] = q0
+        out[1, k] = q1
+        out[2, k] = q2
 
 
 @model_helper

@@ -194,8 +194,8 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
     P_cx = 0.0
     P_cp = 0.0
     G_c = 0.0
-    P_s = 0.0
-    P_s_star = 0.0
+    P_s = math.nan       # no side observer (pd-d, wave): undefined
+    P_s_star = math.nan  # no side passivity controller: undefined (docs/metrics.md)
     G_s = 0.0
     VI = 0.0
     ch_in = 0.0
@@ -336,8 +336,6 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
                 out, viol = ppc_output(e[j], A, H, cs[CS_PPC_SIGN + j], cp[CP_D_PPC],
                                        cp[CP_X_CLIP], g_max, cs[CS_PPC_YLO], cs[CS_PPC_YHI])
                 ppc[j] = out
-                if viol:
-                    n_viol += 1
             if cp[CP_FUZZY_ON] > 0.0:
                 fz[j] = fuzzy_output_and_update(
                     st.theta[j], x[3 + j], x[j], cp[CP_QD_RANGE], cp[CP_Q_RANGE], -e[j],
@@ -380,8 +378,16 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
                     tau[j] -= beta * G_s * r[j]
                 else:
                     tau[j] += beta * G_s * r[j]
-        else:
-            P_s_star = P_s
+
+    # ---- envelope exceedance (26), every controller, against the same A(t) (27) ------------
+    # whether or not a PPC term acts on e: the sign of e(0) picks the asymmetric side
+    H = cp[CP_H_PPC]
+    for j in range(3):
+        if cs[CS_TICK] == 0.0:
+            cs[CS_PPC_SIGN + j] = 1.0 if e[j] >= 0.0 else -1.0
+        y = e[j] / A * cs[CS_PPC_SIGN + j]
+        if not (-H < y < 1.0):
+            n_viol += 1
 
     # ---- torque to the plant ---------------------------------------------------------------
     pp = prm.pp
@@ -396,7 +402,8 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
     cs[CS_N_SAT] += n_sat
     cs[CS_N_VIOL] += n_viol
     cs[CS_E_CHAN] += P_c_star * dt
-    cs[CS_E_SIDE] += P_s_star * dt
+    if P_s_star == P_s_star:  # a side passivity controller acted on the port this tick
+        cs[CS_E_SIDE] += P_s_star * dt
 
     # recording row: the state at the start of the tick and what the controller did
     rec[R_T] = t
@@ -422,7 +429,7 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
     rec[R_PSS] = P_s_star
     rec[R_GS] = G_s
     rec[R_EC] = cs[CS_E_CHAN]
-    rec[R_ES] = cs[CS_E_SIDE]
+    rec[R_ES] = cs[CS_E_SIDE] if P_s_star == P_s_star else math.nan
     rec[R_VI] = VI
     rec[R_CIN] = ch_in
     rec[R_COUT] = ch_out

@@ -23,7 +23,7 @@ from ..jit import helper, kernel, njit
 from ..pages import mapped
 from .layout import (
     R_A, R_CIN, R_COUT, R_E, R_EC, R_ES, R_GC, R_GS, R_NSAT, R_NVIOL, R_PCP, R_PCS, R_PCX,
-    R_PSS, R_Q, R_QD, R_QR, R_SAFE, R_TAU, R_TEST, R_TEXT, R_TR, R_VI,
+    R_PS, R_PSS, R_Q, R_QD, R_QR, R_SAFE, R_TAU, R_TEST, R_TEXT, R_TR, R_VI,
 )
 
 N_ERR = 12  # e_ps, e_pm, e_tm, e_ts (3 joints each), then q_ref - q_m (3) in the sums
@@ -41,7 +41,8 @@ S_N_GC = 8      # ticks with G_chan != 0, G_side != 0, safe > 0
 S_N_GS = 9
 S_N_SAFE = 10
 S_QD_MAX = 11   # max |qd| (NaN if any is NaN)
-N_SIDE = 12
+S_MIN_PS = 12   # finite minimum of P_side, the side observer before its controller (inf: none)
+N_SIDE = 13
 
 # run scalars: the (N_RUN,) array
 U_FINITE = 0    # 1: every q, qd of both sides finite
@@ -71,7 +72,7 @@ def make_stats(n: int) -> tuple:
     ne = N_ERR + 3
     side = np.zeros((2, N_SIDE))
     side[:, S_E_OVER_A] = -np.inf
-    side[:, [S_MIN_PCS, S_MIN_PSS, S_MIN_EC, S_MIN_ES]] = np.inf
+    side[:, [S_MIN_PCS, S_MIN_PSS, S_MIN_EC, S_MIN_ES, S_MIN_PS]] = np.inf
     side[:, S_QD_MAX] = -np.inf
     side[:, S_A_POS] = 1.0
     n_dtau = 3 * max(n - 1, 0)
@@ -134,6 +135,7 @@ def _side_row(r, i, sd, dtau):
             sd[S_A_POS] = 0.0
     sd[S_MIN_PCS] = _finite_min(sd[S_MIN_PCS], r[i, R_PCS])
     sd[S_MIN_PSS] = _finite_min(sd[S_MIN_PSS], r[i, R_PSS])
+    sd[S_MIN_PS] = _finite_min(sd[S_MIN_PS], r[i, R_PS])
     sd[S_MIN_EC] = _finite_min(sd[S_MIN_EC], r[i, R_EC])
     sd[S_MIN_ES] = _finite_min(sd[S_MIN_ES], r[i, R_ES])
     if r[i, R_GC] != 0.0:
