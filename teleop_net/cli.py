@@ -102,10 +102,10 @@ def cmd_paper(args) -> int:
     err = Console(stderr=True)
     # the shipped sweep spec teleop_net/data/paper_sweep.toml, on the sweep machinery
     from .limits import check_seed
-    from .paper import gravity_policies, update_file
+    from .paper import check_update_target, gravity_policies, update_file
     gravity_policies(args.gravity)   # bad input before anything runs
-    if args.update and not Path(args.update).is_file():
-        raise InputError(args.update, "--update", "no such file")
+    if args.update:
+        check_update_target(args.update, args.gravity)
     rows = run_paper(_duration(args.duration), check_seed(args.seed, "--seed"), workers=args.workers,
                      scheduler=args.scheduler, out=args.out, show_progress=True,
                      gravity=args.gravity)

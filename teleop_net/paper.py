@@ -219,6 +219,23 @@ def generated_regions(text: str) -> list:
     return out
 
 
+def check_update_target(path, gravity: str) -> None:
+    """Bad input before anything runs: ``path`` must be a readable file with a generated
+    region for each policy ``gravity`` stands for."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise InputError(str(p), "--update", "no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(str(p), "--update", getattr(e, "strerror", None) or str(e)) from None
+    have = {pol for pol, _, _ in generated_regions(text)}
+    for g in gravity_policies(gravity):
+        if g not in have:
+            raise InputError(str(p), "--update", f"no generated region for gravity {g} "
+                             f"(a line {BEGIN.format(policy=g, file=p)!r} ... {END!r})")
+
+
 def update_file(path, rows: list[dict]) -> list:
     """Rewrite the generated regions of ``path`` whose policy ``rows`` has (each region gets
     the table of its policy's rows); the policies rewritten. A file without a region for a
