@@ -101,6 +101,8 @@ class OperatorSpec:
 
 def _fmt(v) -> str:
     if isinstance(v, tuple):
+        if len(set(v)) == 1:
+            return f"{v[0]:g}"
         return ":".join(f"{x:g}" for x in v)
     return f"{v:g}"
 
