@@ -85,16 +85,17 @@ controller = ["proposed", "pd-d", "proposed,observer=paper"]
 seed = {start = 0, stop = 2}
 duration = 2
 [params]
-H = [0.3, 0.5]
+d = [3.0, 5.0]
 K = {start = 1.0, stop = 3.0, num = 2}
 """)
     pts = sw.expand(sw.load_spec(p))
-    # per seed: proposed x H (2), pd-d x K (2), proposed,observer=paper x H (2)
+    # per seed: proposed x d (2), pd-d x K (2), proposed,observer=paper x d (2)
+    # (d, the PPC gain, is proposed's only; the envelope's H is every controller's)
     assert len(pts) == 3 * 6
     assert len({q.exp_id for q in pts}) == len(pts)
     ctrls = {q.controller for q in pts if q.seed == 0}
-    assert ctrls == {"proposed,H=0.3", "proposed,H=0.5", "pd-d,K=1.0", "pd-d,K=3.0",
-                     "proposed,observer=paper,H=0.3", "proposed,observer=paper,H=0.5"}
+    assert ctrls == {"proposed,d=3.0", "proposed,d=5.0", "pd-d,K=1.0", "pd-d,K=3.0",
+                     "proposed,observer=paper,d=3.0", "proposed,observer=paper,d=5.0"}
     again = sw.expand(sw.load_spec(p))
     assert [q.exp_id for q in again] == [q.exp_id for q in pts]
     # the hash is of what the run depends on: an equal experiment spelled differently has
@@ -104,7 +105,8 @@ K = {start = 1.0, stop = 3.0, num = 2}
                                  "duration": 2.0}))[0]
     c = sw.expand(sw.parse_spec({"controller": "proposed,H=0.5", "duration": 2, "seed": 1}))[0]
     assert a.exp_id == b.exp_id != c.exp_id
-    assert a.exp_id in {q.exp_id for q in pts}
+    assert sw.expand(sw.parse_spec({"controller": "proposed,d=5.0", "duration": 2}))[0].exp_id \
+        in {q.exp_id for q in pts}
 
 
 def test_random_sample_is_reproducible_and_inside_its_ranges():
@@ -299,6 +301,7 @@ def test_paper_on_the_sweep_machinery_is_the_direct_table(tmp_path, capsys):
         for c in cs:
             res = run_experiment(make_experiment(c, prof, sc, 1.0, 0))
             rows.append({"experiment": e, "profile": prof, "scenario": sc, "controller": c,
+                         "gravity": "on",
                          "headline": paper_headline(res.metrics, res.experiment.controller.name),
                          "metrics": res.metrics})
     want = _finite(json.loads(json.dumps({"rows": rows}, default=json_default)))
