@@ -388,7 +388,9 @@ def test_one_substep_local_error_along_closed_loop(scenario):
     from teleop_net import sim
     from teleop_net.kernels.layout import CP_EXT_KIND, R_Q, R_QD, R_T, R_TAU
 
-    exp = sim.make_experiment("proposed,n_sub=1", "slow_varying", scenario,
+    # the run the measurements below were made on: no gravity compensation (the default
+    # before the one gravity policy of issue 15)
+    exp = sim.make_experiment("proposed,n_sub=1,grav_comp=0", "slow_varying", scenario,
                               6.0 if scenario == "free" else 11.0, 0)
     res = sim.run_experiment(exp)
     sides = sim.make_sides(exp)
@@ -499,7 +501,9 @@ def test_lockstep_matches_previous_implementation_over_a_short_horizon():
                      2.754521170853207e-06]),
     }
     for scen, (xm, xs) in pinned.items():
-        res = sim.run_experiment(sim.make_experiment("proposed", "slow_varying", scen, 1.0, 0))
+        # pinned without gravity compensation (the default of commit b78d68b)
+        res = sim.run_experiment(sim.make_experiment("proposed,grav_comp=0", "slow_varying", scen,
+                                                     1.0, 0))
         np.testing.assert_allclose(res.rec_m[999, R_Q:R_QD + 3], xm, rtol=0, atol=1e-14)
         np.testing.assert_allclose(res.rec_s[999, R_Q:R_QD + 3], xs, rtol=0, atol=1e-14)
 
