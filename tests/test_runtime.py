@@ -45,14 +45,15 @@ def _completed(rc: int, out: str, err: str) -> dict:
     return s
 
 
-def _agrees_with_lockstep(s: dict, profile: str, duration: float) -> None:
+def _agrees_with_lockstep(s: dict, profile: str, duration: float, operator=None) -> None:
     """The run's master and slave trajectories against the lockstep run of the same
     experiment. The link plans each sample with the simulator's policy from its send
     stamp and the receiver holds it until due, so every sample reaches the same tick as
     in the simulator: bit for bit the same run, unless a sample arrived after it was due
     (counted per role as ``rx_late``; then within a few mrad)."""
     run = read_run(s["run_dir"])
-    sim = run_experiment(make_experiment("proposed", profile, "free", duration, 0))
+    sim = run_experiment(make_experiment("proposed", profile, "free", duration, 0,
+                                         operator=operator))
     n = min(len(run["slave"]), len(sim.rec_s))
     assert n == int(round(duration * 1000))
     rt_m, rt_s = as_plain(run["master"])[:n], as_plain(run["slave"])[:n]
@@ -77,6 +78,23 @@ async def test_constant_delay_run_agrees_with_lockstep(tmp_path):
                                "constant_200ms", "--json", "--runs-dir", str(tmp_path)], tmp_path)
     s = _completed(rc, out, err)
     _agrees_with_lockstep(s, "constant_200ms", 4.0)
+
+
+async def test_operator_model_is_the_lockstep_ones(tmp_path):
+    """``run --operator``: the real-time master follows the same q_ref(t) as the lockstep
+    simulator (one array of human parameters from the experiment), so the run is the
+    lockstep run of that operator, and the merged metrics' operator error is its."""
+    op = "moves,amp=0.15,move=1,hold=0.5,start=0.2"
+    rc, out, err = await run_cli(["run", "--no-dash", "--no-fifo", "--duration", "4", "--profile",
+                                  "constant_200ms", "--operator", op, "--json",
+                                  "--runs-dir", str(tmp_path)], tmp_path)
+    s = _completed(rc, out, err)
+    _agrees_with_lockstep(s, "constant_200ms", 4.0, operator=op)
+    sim = run_experiment(make_experiment("proposed", "constant_200ms", "free", 4.0, 0, operator=op))
+    if sum(s["roles"][r]["rx_late"] for r in ("master", "slave")) == 0:
+        assert s["metrics"]["operator_error_rms_rad"] == sim.metrics["operator_error_rms_rad"]
+    default = run_experiment(make_experiment("proposed", "constant_200ms", "free", 4.0, 0))
+    assert sim.metrics["operator_error_rms_rad"] != default.metrics["operator_error_rms_rad"]
 
 
 async def test_link_stopped_50ms_changes_no_delay(tmp_path):
