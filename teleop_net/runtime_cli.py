@@ -213,7 +213,7 @@ def _print_summary(s: dict) -> None:
     rows = [
         ("e_ps rms / max [rad] (2nd half)", f"{worst('e_ps_rms_rad_2nd_half')} / {worst('e_ps_max_rad_2nd_half')}"),
         ("e_ts rms [N m] (2nd half)", worst("e_ts_rms_Nm_2nd_half")),
-        ("min observed P* (cm, cs, m, s)", ", ".join(f"{m.get(k, float('nan')):.1e}" for k in
+        ("min observed P* (cm, cs, m, s)", ", ".join(_e1(m.get(k)) for k in
                                                      ("min_P_cm_star", "min_P_cs_star", "min_P_m_star", "min_P_s_star"))),
         ("PC active (cm, cs, m, s)", ", ".join(f"{m.get(k, 0):.2f}" for k in
                                                ("active_frac_cm", "active_frac_cs", "active_frac_m", "active_frac_s"))),
@@ -250,6 +250,13 @@ def _print_summary(s: dict) -> None:
     for k, v in rows:
         t.add_row(k, v)
     c.print(t)
+
+
+def _e1(v) -> str:
+    """A power for the summary table: ``-`` where undefined (null/NaN: no controlled port)."""
+    if not isinstance(v, (int, float)) or v != v:
+        return "-"
+    return f"{v:.1e}"
 
 
 def add_commands(sub, add_experiment_flags) -> None:
