@@ -38,8 +38,9 @@ once.
 
 An ``operator`` axis holds operator-model specs (:mod:`teleop_net.model.operators`:
 ``sine,amp=..,freq=..``, ``push,...``, ``moves,amp=..,move=..,hold=..``, ``file:PATH``);
-absent, each scenario's default (sine for free, push for contact), and the experiment's
-hash is the one it had before the axis existed. A file's hash is that of its samples.
+absent, each scenario's default (sine for free, push for contact). The scenario's default,
+given or not, leaves the experiment's hash as it was before the axis existed; a file's
+hash is that of its samples.
 
 Running (:func:`run_sweep`): experiments go to dask.distributed in batches, to a
 ``LocalCluster`` of worker processes (one thread each) or to an existing scheduler. Each
@@ -367,6 +368,10 @@ class _Validator:
                 self.cache[key] = parse_netem(s, where=f"{self.where}: netem").describe()
         return self.cache[key]
 
+    def default_operator(self, scenario: str):
+        from .model.operators import default_operator
+        return default_operator(scenario).canonical()
+
     def operator(self, s):
         key = ("operator", s)
         if key not in self.cache:
@@ -444,7 +449,7 @@ def expand(spec: SweepSpec) -> list[Point]:
                          "profile": val.profile(base["profile"]), "scenario": base["scenario"],
                          "duration": repr(dur), "seed": seed, "netem": val.netem(netem)}
             operator = base.get("operator")
-            if operator is not None:
+            if operator is not None and val.operator(operator) != val.default_operator(base["scenario"]):
                 canonical["operator"] = val.operator(operator)
             eid = experiment_id(canonical)
             if eid in seen:

@@ -142,9 +142,12 @@ def test_sweep_operator_axis(tmp_path):
     assert [p.operator for p in pts] == ["sine", "moves", "moves,amp=0.1"]
     assert len({p.exp_id for p in pts}) == 3
     assert pts[1].columns()["operator"] == "moves"
-    # no axis: the hash is the one without operators (the scenario's default)
+    # no axis: the scenario's default, the same experiment (and hash) as naming it
     plain = sweep.expand(sweep.parse_spec({"duration": 0.5, "profile": "constant_200ms"}))
-    assert plain[0].operator is None and plain[0].exp_id not in {p.exp_id for p in pts}
+    assert plain[0].operator is None and plain[0].exp_id == pts[0].exp_id
+    push = sweep.expand(sweep.parse_spec({"duration": 0.5, "profile": "constant_200ms",
+                                          "scenario": "contact", "operator": ["sine", "push"]}))
+    assert push[0].exp_id != push[1].exp_id   # sine against the wall is another experiment
     m, err, _ = sweep.run_point(pts[2])
     assert err is None
     direct = run_experiment(make_experiment("proposed", "constant_200ms", "free", 0.5,
