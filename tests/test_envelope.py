@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from teleop_net.controllers import controller_values, parse_controller
+from teleop_net.model.controllers import controller_values, parse_controller
 from teleop_net.kernels.layout import R_A, R_E, R_ES, R_NVIOL, R_PS, R_PSS, R_T, R_TAU
 from teleop_net.kernels.plant import gravity
 from teleop_net.kernels.ppc import performance_bound
-from teleop_net.robots import make_plant_params
+from teleop_net.model.robots import make_plant_params
 from teleop_net.sim import make_experiment, run_experiment
 
 CONTROLLERS = ("proposed", "wave-tdpa", "pd-d", "wave")

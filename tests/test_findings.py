@@ -15,7 +15,7 @@ import pytest
 
 from teleop_net import paper
 from teleop_net.cli import main
-from teleop_net.controllers import GRAVITY, GRAVITY_POLICY, REGISTRY, controller_values, parse_controller
+from teleop_net.model.controllers import GRAVITY, GRAVITY_POLICY, REGISTRY, controller_values, parse_controller
 
 FINDINGS = Path(__file__).resolve().parents[1] / "docs" / "findings.md"
 

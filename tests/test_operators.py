@@ -12,7 +12,7 @@ import pytest
 
 from teleop_net import config, sweep
 from teleop_net.cli import main
-from teleop_net.controllers import controller_values, parse_controller
+from teleop_net.model.controllers import controller_values, parse_controller
 from teleop_net.errors import InputError
 from teleop_net.kernels import operator as O
 from teleop_net.kernels.layout import R_Q
@@ -112,7 +112,8 @@ def test_the_roles_take_the_same_reference(tmp_path):
     operator, the master kernel gets the same human parameters as in the simulator, and
     `run` passes the flag to its children."""
     from types import SimpleNamespace
-    from teleop_net import launcher, runtime_cli
+    from teleop_net.cli import runtime as runtime_cli
+    from teleop_net.runtime import launcher
     args = SimpleNamespace(site=None, controller=None, profile=None, scenario=None, seed=None,
                            duration="3", operator="moves,amp=0.1", run_id=None, netem=None)
     exp = runtime_cli._experiment(runtime_cli._site(args))

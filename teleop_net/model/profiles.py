@@ -16,10 +16,11 @@ The header is exactly ``t_s,T1_s,T2_s``; ``t_s`` strictly increasing; delays fin
 ignored. Any violation raises :class:`teleop_net.errors.InputError` naming the file, the
 line and the field.
 
-This module is the Python edge (loading, validation, generators, the ``name,k=v`` registry)
-plus the jitted lookup :func:`interp_delay` used inside the simulation and link loops.
+This module is the Python edge (loading, validation, generators, the ``name,k=v`` registry).
+The loops look a delay up with the delay line's kernel,
+:func:`teleop_net.kernels.delayline.base_delay_at` (and its cursor form in the lockstep loop).
 
-``python -m teleop_net.profiles regenerate`` rewrites the shipped files
+``python -m teleop_net.model.profiles regenerate`` rewrites the shipped files
 ``delay_profiles/*.csv`` (repository) and ``teleop_net/data/*.csv`` (package data) from the
 generator code below, and the ``delay_profiles/README.md`` statistics table.
 """
@@ -35,13 +36,12 @@ from pathlib import Path
 import numpy as np
 
 from teleop_net.errors import InputError
-from teleop_net.jit import njit
 
 HEADER = ("t_s", "T1_s", "T2_s")
 HEADER_LINE = ",".join(HEADER)
 
-REPO_PROFILES_DIR = Path(__file__).resolve().parent.parent / "delay_profiles"
-PACKAGE_PROFILES_DIR = Path(__file__).resolve().parent / "data"
+REPO_PROFILES_DIR = Path(__file__).resolve().parents[2] / "delay_profiles"
+PACKAGE_PROFILES_DIR = Path(__file__).resolve().parents[1] / "data"
 
 DEFAULT_DT = 0.01  # [s] sampling period of the shipped/generated profiles
 DEFAULT_DURATION = 60.0  # [s]
@@ -84,52 +84,6 @@ class Profile:
     def T2_at(self, t):
         """Backward delay at time(s) ``t`` [s] (numpy, for Python-side use)."""
         return np.interp(t, self.t, self.T2)
-
-
-# --------------------------------------------------------------------------- kernels
-
-
-@njit
-def interp_delay(t_arr, d_arr, t):
-    """Piecewise-linear delay ``d(t)`` held constant beyond the ends; O(log n).
-
-    Parameters
-    ----------
-    t_arr : float64[n]
-        Strictly increasing sample times [s] (n >= 1).
-    d_arr : float64[n]
-        Delays at ``t_arr`` [s].
-    t : float
-        Query time [s].
-
-    Returns
-    -------
-    float
-        The delay [s]; equals ``numpy.interp(t, t_arr, d_arr)``.
-    """
-    n = t_arr.shape[0]
-    if t <= t_arr[0]:
-        return d_arr[0]
-    if t >= t_arr[n - 1]:
-        return d_arr[n - 1]
-    lo = 0
-    hi = n - 1
-    while hi - lo > 1:  # invariant: t_arr[lo] < t < t_arr[hi] (or == t_arr[lo])
-        mid = (lo + hi) >> 1
-        if t_arr[mid] <= t:
-            lo = mid
-        else:
-            hi = mid
-    t0 = t_arr[lo]
-    t1 = t_arr[hi]
-    w = (t - t0) / (t1 - t0)
-    return d_arr[lo] + w * (d_arr[hi] - d_arr[lo])
-
-
-@njit
-def profile_delay_at(t_arr, T_arr, t):
-    """Alias of :func:`interp_delay`: the base delay of a packet sent at ``t`` [s]."""
-    return interp_delay(t_arr, T_arr, t)
 
 
 def profile_arrays(profile: Profile):
@@ -602,7 +556,7 @@ or by path; a generator spec works too (`--profile "sine,mean=0.6,amp=0.1,freq=0
 `random_walk,...`, `steps,T1=0.2:0.8,hold=5`, `constant,T1=0.5,T2=0.7`).
 
 These files are generated, deterministically, by `teleop_net/profiles.py`
-(`python -m teleop_net.profiles regenerate`), which writes both this folder and the package
+(`python -m teleop_net.model.profiles regenerate`), which writes both this folder and the package
 data copy `teleop_net/data/` (a test checks the two are identical). The varying ones are
 bounded-rate random walks sampled every 10 ms: the rate is a clipped Ornstein-Uhlenbeck
 process (|dT/dt| <= max_rate by construction), the position is clamped to mean +- spread.
@@ -655,7 +609,7 @@ def regenerate(repo_dir: Path = REPO_PROFILES_DIR, package_dir: Path = PACKAGE_P
 
 
 def main(argv=None) -> int:
-    """``python -m teleop_net.profiles regenerate [--check] | list | show NAME_OR_SPEC``."""
+    """``python -m teleop_net.model.profiles regenerate [--check] | list | show NAME_OR_SPEC``."""
     argv = list(sys.argv[1:] if argv is None else argv)
     cmd = argv[0] if argv else "list"
     try:

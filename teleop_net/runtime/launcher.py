@@ -16,7 +16,7 @@ written to ``runs/<id>/start.json``, so that a link restarted mid-run (``teleop-
 
 Each run is registered in ``runs/<id>/launcher.json`` (hub endpoint, run id, site file,
 launcher pid, start and end times) and ``runs/latest`` points at it
-(:mod:`teleop_net.runs`), so ``teleop-net dash`` in a second terminal attaches with no
+(:mod:`teleop_net.runtime.runs`), so ``teleop-net dash`` in a second terminal attaches with no
 flags; the launcher prints that hint (``attach: ...``) on stderr when the run starts.
 """
 
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from . import runs
-from .errors import InputError
+from ..errors import InputError
 from .rtloop import log
 
 ROLES = ("link", "slave", "master")
@@ -127,14 +127,14 @@ def _child_cmd(role: str, args, run_id: str, run_dir: Path, site_path: Path,
 
 def run_local(args) -> dict:
     """Run the distributed job on this host; returns the merged summary."""
-    from . import config
-    from .sim import make_experiment
+    from .. import config
+    from ..sim import make_experiment
 
     exp = make_experiment(args.controller, args.profile, args.scenario, float(args.duration),
                           args.seed, operator=getattr(args, "operator", None))
     # (validates the experiment before anything starts)
     if args.netem:
-        from .netem import parse_netem
+        from ..model.netem import parse_netem
         parse_netem(args.netem, where="--netem")
     # on a cold machine the three roles would each compile the same kernels at once: here,
     # once, with the progress line; they then load them from the cache
@@ -146,7 +146,7 @@ def run_local(args) -> dict:
     if getattr(args, "operator", None) is None and site.experiment.operator:
         # the site's operator model: the roles read it from the site; the merge needs it too
         from dataclasses import replace as _replace
-        from .model.operators import parse_operator
+        from ..model.operators import parse_operator
         exp = _replace(exp, operator=parse_operator(site.experiment.operator,
                                                     where="[experiment] operator"))
     run_dir = Path(args.runs_dir or site.record_dir) / run_id
@@ -158,7 +158,7 @@ def run_local(args) -> dict:
     faults = parse_faults(getattr(args, "fault", None) or [],
                           getattr(args, "restart_link_at", None), float(args.duration))
     # a bare 1 kHz loop with the roles' scheduling, just before them: the machine's own
-    # figures beside the run's (teleop_net.fidelity)
+    # figures beside the run's (teleop_net.runtime.fidelity)
     from .fidelity import calibrate_subprocess
     rt = site.realtime
     calibration = calibrate_subprocess(1.0, rt.spin_us * 1e-6,
@@ -185,7 +185,7 @@ def run_local(args) -> dict:
         summary = conduct(site, exp, run_dir, spawn=spawn, procs=procs,
                           dash=getattr(args, "dash", False), netem=args.netem,
                           faults=faults, respawn=respawn, attach=attach_info(entry),
-                          calibration=calibration)
+                          calibration=calibration, mcap=getattr(args, "mcap", None))
         ok = bool(summary.get("ok"))
         return summary
     finally:
@@ -264,16 +264,17 @@ def _inject(faults, procs, events: RunEvents, respawn, stop: threading.Event) ->
 def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = False,
             netem: str | None = None, alive_timeout_s: float = ALIVE_TIMEOUT_S,
             faults=(), respawn=None, attach: dict | None = None,
-            calibration: dict | None = None) -> dict:
+            calibration: dict | None = None, mcap: str | None = None) -> dict:
     """Wait for the roles' liveliness, start them together, watch, stop, merge.
 
     With ``procs`` (the launcher's children) the run ends when they have exited; without
     (roles started elsewhere: containers, other hosts) it ends when every role's
     liveliness token is gone after the start. The roles must write into ``run_dir``
     (shared folder) for the merged metrics. ``attach`` (how a client finds the run,
-    :func:`attach_info`) goes into the summary as is.
+    :func:`attach_info`) goes into the summary as is. ``mcap`` (``run --mcap``): after the
+    merge, write the folder as MCAP there ("": ``run_dir/recording.mcap``).
     """
-    from . import codec, transport
+    from ..net import codec, transport
 
     procs = procs if procs is not None else {}
     events = RunEvents()
@@ -315,7 +316,7 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
             events.started_at = time.monotonic()
             events.add(event="start")
             if dash:
-                from .dashboard import run_dashboard_until
+                from ..observe.dashboard import run_dashboard_until
                 run_dashboard_until(sess, keys, done, duration_s=float(exp.duration))
             else:
                 while not done():
@@ -347,8 +348,21 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
                             and "metrics" in summary)
     summary["fidelity"] = verdict(summary.get("roles"), site.realtime, calibration)
     summary["ok"] = summary["completed"] and summary["fidelity"]["faithful"]
+    if mcap is not None:
+        summary["mcap"] = export_mcap(run_dir, mcap or None)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return summary
+
+
+def export_mcap(run_dir: Path, path=None) -> dict:
+    """``run --mcap``: the merged run folder as MCAP (teleop_net.observe.mcap_export); a
+    folder without both recordings (a role failed) gives ``{"error": reason}``."""
+    from ..observe.mcap_export import export_run
+    try:
+        return export_run(run_dir, path)
+    except InputError as err:
+        log("run", f"no MCAP file: {err}")
+        return {"error": str(err)}
 
 
 def timeline(summary: dict) -> list[dict]:
@@ -382,9 +396,9 @@ def merge_run(run_dir: Path, exp, site, netem) -> dict:
     """Per-role summaries and recordings of a run folder -> merged metrics (written too)."""
     from .chunks import merge_chunks
     from .link import LINK_LOG_DTYPE
-    from .metrics import compute_metrics
-    from .recording import as_plain, write_run
-    from .sim import operator_reference_for
+    from ..model.metrics import compute_metrics
+    from ..observe.recording import as_plain, write_run
+    from ..sim import operator_reference_for
 
     out: dict = {}
     roles = {}
