@@ -273,7 +273,9 @@ PER_JOINT = (
 )
 SCALARS = (
     ("min_P_cm_star", "min P_cm*"), ("min_P_cs_star", "min P_cs*"),
-    ("min_P_m_star", "min P_m*"), ("min_P_s_star", "min P_s*"),
+    ("min_P_m_star", "min P_m* (nan: no side controller)"),
+    ("min_P_s_star", "min P_s* (nan: no side controller)"),
+    ("min_P_m", "min P_m (before control)"), ("min_P_s", "min P_s (before control)"),
     ("min_E_cm", "min E_cm"), ("min_E_cs", "min E_cs"), ("min_E_m", "min E_m"),
     ("min_E_s", "min E_s"),
     ("active_frac_cm", "PC active fraction cm"), ("active_frac_cs", "PC active fraction cs"),
