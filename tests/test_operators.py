@@ -59,7 +59,8 @@ def test_sine_parameters_reach_the_reference():
 
 
 def test_moves_stay_within_the_round_trip_bound():
-    """Any window up to ``hold`` long sees q_ref move by at most amp, and the defaults keep
+    """Any window up to ``hold + move`` long sees q_ref move by at most amp (longer than the
+    sharp profile's longest round trip), and the defaults keep
     amp below (1 + H) Ainf of the controllers' common envelope; the peak speed is
     15/8 amp / move (the quintic blend)."""
     op = ops.parse_operator("moves")
@@ -70,7 +71,10 @@ def test_moves_stay_within_the_round_trip_bound():
     exp = make_experiment("proposed", "constant_200ms", "free", 30.0, operator=op)
     n = 30_000
     ref = operator_reference_for(exp, n)
-    w = int(round(v["hold"] / DT))
+    w = int(round((v["hold"] + v["move"]) / DT))
+    from teleop_net.model.profiles import load_profile
+    p = load_profile("sharp_varying")
+    assert (p.T1 + p.T2).max() < v["hold"] + v["move"]
     for j in range(3):
         q = ref[:, j]
         win = np.lib.stride_tricks.sliding_window_view(q, w + 1)

@@ -24,9 +24,11 @@ Specs (``name,k=v,...``; a per-joint value is ``a:b:c`` or one number for all jo
   The envelope's feasibility bound (docs/findings.md): by (18)-(19) e_m(t) + e_s(t - T2) =
   r_m(t - T1 - T2) - r_m(t), so the operator may move r_m by at most (1 + H) A_inf =
   0.3 rad (H 0.5, A_inf 0.2) per round trip. Here q_ref changes by at most amp = 0.2 rad
-  within any window up to ``hold`` = 4 s long (a window that short holds at most one move),
-  and by at most 0.19 rad/s x RTT within a shorter one: below the bound for every round
-  trip up to 4 s (the shipped slow and sharp profiles: 1.2 s and up to 4.1 s).
+  within any window up to ``hold + move`` = 6 s long (such a window holds one whole move,
+  or the end of one and the start of the next, whose parts add to at most one move: the
+  blend s has s(u) + s(1 - u) = 1), and by at most 0.19 rad/s x RTT within a short one:
+  below the bound for every round trip up to 6 s (the shipped profiles' round trips:
+  slow_varying 1.05-1.37 s, sharp_varying 2.26-5.47 s).
 * ``file:PATH``: a recorded q_ref(t), CSV with the header ``t_s,q1_rad,q2_rad,q3_rad``,
   strictly increasing t_s >= 0, finite angles within +-pi, at least two rows; linear
   interpolation between rows, the first row's angles before it and the last row's after
