@@ -17,7 +17,8 @@ def _site(args):
     from .. import config
     site = config.load_site(args.site) if args.site else config.default_site()
     exp = {"controller": getattr(args, "controller", None), "profile": getattr(args, "profile", None),
-           "scenario": getattr(args, "scenario", None), "seed": getattr(args, "seed", None)}
+           "scenario": getattr(args, "scenario", None), "seed": getattr(args, "seed", None),
+           "operator": getattr(args, "operator", None)}
     if getattr(args, "duration", None) is not None:
         try:
             d = float(args.duration)
@@ -37,7 +38,8 @@ def _site(args):
 def _experiment(site):
     from ..sim import make_experiment
     e = site.experiment
-    return make_experiment(e.controller, e.profile, e.scenario, e.duration_s, e.seed)
+    return make_experiment(e.controller, e.profile, e.scenario, e.duration_s, e.seed,
+                           operator=e.operator)
 
 
 def link_netem(site):
@@ -214,7 +216,7 @@ def _print_summary(s: dict) -> None:
     rows = [
         ("e_ps rms / max [rad] (2nd half)", f"{worst('e_ps_rms_rad_2nd_half')} / {worst('e_ps_max_rad_2nd_half')}"),
         ("e_ts rms [N m] (2nd half)", worst("e_ts_rms_Nm_2nd_half")),
-        ("min observed P* (cm, cs, m, s)", ", ".join(f"{m.get(k, float('nan')):.1e}" for k in
+        ("min observed P* (cm, cs, m, s)", ", ".join(_e1(m.get(k)) for k in
                                                      ("min_P_cm_star", "min_P_cs_star", "min_P_m_star", "min_P_s_star"))),
         ("PC active (cm, cs, m, s)", ", ".join(f"{m.get(k, 0):.2f}" for k in
                                                ("active_frac_cm", "active_frac_cs", "active_frac_m", "active_frac_s"))),
@@ -253,6 +255,13 @@ def _print_summary(s: dict) -> None:
     c.print(t)
 
 
+def _e1(v) -> str:
+    """A power for the summary table: ``-`` where undefined (null/NaN: no controlled port)."""
+    if not isinstance(v, (int, float)) or v != v:
+        return "-"
+    return f"{v:.1e}"
+
+
 def add_commands(sub, add_experiment_flags) -> None:
     for role in ("master", "slave"):
         p = sub.add_parser(role, help=f"run the {role} role (one process, 1 kHz)")
@@ -260,6 +269,7 @@ def add_commands(sub, add_experiment_flags) -> None:
         p.add_argument("--run-id", default=None)
         p.add_argument("--controller", default=None)
         p.add_argument("--scenario", default=None)
+        p.add_argument("--operator", default=None, help="operator model spec (sim --help)")
         p.add_argument("--duration", default=None)
         p.add_argument("--seed", type=int, default=None)
         p.add_argument("--out", default=None, help="recording folder (default runs/<run-id>)")
