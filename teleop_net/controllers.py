@@ -57,8 +57,10 @@ _PPC = {
     "H": (L.CP_H_PPC, 0.5, "envelope asymmetry H (26) (not printed: chosen)"),
     "x_clip": (L.CP_X_CLIP, 1e-3, "PPC keeps e/A this far inside the envelope"),
     "ppc_gmax": (L.CP_PPC_GMAX, -1.0,
-                 "PPC slope limit [unit per unit e]; -1: J_min/(h torque_unit) of the plant; inf: none"),
-    "ppc": (L.CP_PPC_ON, 1.0, "1: PPC term on"),
+                 "J_min/(h torque_unit) [unit per unit e]: slope limit of slope_limited, inverse "
+                 "of the per-tick effect kappa sampled predicts with; -1: from the plant; inf: none"),
+    "ppc": (L.CP_PPC_ON, float(L.PPC_SAMPLED),
+            "PPC law: sampled | slope_limited | printed | off (0 and 1 as off and the default)"),
     "side_pc": (L.CP_SIDE_PC_ON, 1.0, "1: master/slave observers/controllers (49)-(54)"),
 }
 _PD_D = {
@@ -81,7 +83,7 @@ class ControllerSpec:
     overrides: tuple = field(default_factory=tuple)
 
     def describe(self) -> str:
-        return ",".join([self.name] + [f"{k}={v}" for k, v in self.overrides])
+        return ",".join([self.name] + [f"{k}={_show(k, v)}" for k, v in self.overrides])
 
 
 REGISTRY = {
@@ -91,7 +93,13 @@ REGISTRY = {
     "pd-d": (L.CTRL_PD_D, {**_COMMON, **_PD_D}, {"grav_comp": 1.0}),
     "wave": (L.CTRL_WAVE, {**_COMMON, **_WAVE}, {"grav_comp": 1.0}),
 }
-_ENUMS = {"observer": {"exact": L.OBS_EXACT, "paper": L.OBS_PAPER}}
+# named values of parameters: name -> code; NUMERIC_ALIASES: numbers still accepted
+_ENUMS = {
+    "observer": {"exact": L.OBS_EXACT, "paper": L.OBS_PAPER},
+    "ppc": {"sampled": L.PPC_SAMPLED, "slope_limited": L.PPC_SLOPE_LIMITED,
+            "printed": L.PPC_PRINTED, "off": L.PPC_OFF},
+}
+_NUMERIC_ALIASES = {"ppc": {0.0: L.PPC_OFF, 1.0: L.PPC_SAMPLED}}   # ppc=0/1 of old specs
 
 
 def parse_controller(spec: str, where: str = "--controller") -> ControllerSpec:
@@ -116,11 +124,23 @@ def parse_controller(spec: str, where: str = "--controller") -> ControllerSpec:
     return out
 
 
+def _show(k: str, v: float) -> str:
+    """A parameter's value as a spec writes it (named values by name)."""
+    names = [n for n, c in _ENUMS.get(k, {}).items() if c == v]
+    return names[0] if names else str(v)
+
+
 def _value(k: str, v: str, where: str) -> float:
     if k in _ENUMS:
-        if v not in _ENUMS[k]:
+        if v in _ENUMS[k]:
+            return float(_ENUMS[k][v])
+        try:
+            code = _NUMERIC_ALIASES.get(k, {}).get(float(v))
+        except ValueError:
+            code = None
+        if code is None:
             raise InputError(where, k, f"{v!r} is not one of {', '.join(_ENUMS[k])}")
-        return float(_ENUMS[k][v])
+        return float(code)
     try:
         x = float(v)
     except ValueError:
@@ -173,6 +193,8 @@ def resolve_plant_dependent(cp: np.ndarray, pp: np.ndarray) -> np.ndarray:
     from .robots import min_joint_inertia
     if cp[L.CP_PPC_GMAX] < 0:
         cp[L.CP_PPC_GMAX] = min_joint_inertia(pp) / (cp[L.CP_DT] * cp[L.CP_TORQUE_UNIT])
+    if cp[L.CP_PPC_ON] == L.PPC_PRINTED:   # the slope-limited code with no limit
+        cp[L.CP_PPC_GMAX] = math.inf
     return cp
 
 
@@ -186,6 +208,8 @@ def _check(spec, vals, where):
         raise InputError(where, "H", f"must be in (0, 1) (got {vals['H']})")
     if "A0" in vals and vals["Ainf"] > vals["A0"]:
         raise InputError(where, "Ainf", "must not exceed A0")
+    if "ppc_gmax" in vals and not (vals["ppc_gmax"] > 0 or vals["ppc_gmax"] == -1):
+        raise InputError(where, "ppc_gmax", f"must be > 0, or -1 for the plant's (got {vals['ppc_gmax']})")
     if "x_clip" in vals and not 0 < vals["x_clip"] < 0.5:
         raise InputError(where, "x_clip", "must be in (0, 0.5)")
     if vals["n_sub"] != int(vals["n_sub"]) or not 1 <= vals["n_sub"] <= N_SUB_MAX:

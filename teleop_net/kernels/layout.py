@@ -22,6 +22,12 @@ ROLE_SLAVE = 1
 OBS_EXACT = 0  # exact local channel observers (docs/model.md section 5): balance closes
 OBS_PAPER = 1  # the paper's (41)-(42) with preset delay-rate bounds eps_1,2
 
+# PPC laws (CP_PPC_ON; docs/model.md section 7): 0 off, otherwise which law
+PPC_OFF = 0            # no PPC term
+PPC_SAMPLED = 1        # sampled-data barrier on the predicted next error (the default)
+PPC_SLOPE_LIMITED = 2  # d dR R with its slope clipped at g_max (the law before issue 15)
+PPC_PRINTED = 3        # d dR R as printed (30), (55)-(56), no slope limit
+
 # ---- packet row --------------------------------------------------------------------------
 PK_SEQ = 0
 PK_TSEND = 1
@@ -56,7 +62,7 @@ CP_NORM_FLOOR = 20  # floor on squared norms in the gain divisions
 CP_X_CLIP = 21      # PPC: x = e/A is clipped to 1 - X_CLIP inside the envelope
 CP_THETA_MAX = 22   # fuzzy weight projection bound |theta| <= THETA_MAX
 CP_FUZZY_ON = 23    # 1: fuzzy approximator in the law, 0: off
-CP_PPC_ON = 24      # 1: PPC term in the law
+CP_PPC_ON = 24      # PPC_*: which PPC law (0: none)
 CP_SIDE_PC_ON = 25  # 1: master/slave observers + controllers (49)-(54)
 CP_CHAN_PC_ON = 26  # 1: channel observers + controllers (45)-(48)
 CP_KP = 27          # PD+d: proportional gain K [unit/rad]
@@ -73,7 +79,7 @@ CP_N_SUB = 37       # plant integrator substeps per tick
 CP_LEAK = 38        # fuzzy sigma-modification leakage (0 = none)
 CP_EXT_KIND = 39    # operator.EXT_* model acting on this side's plant
 CP_SAFE_DAMP = 40   # safe state: damping only, tau = -SAFE_DAMP qd [unit s/rad]
-CP_PPC_GMAX = 41    # PPC slope limit [unit per unit e]; inf = the unlimited law
+CP_PPC_GMAX = 41    # J_min/(h unit) [unit per unit e]: slope limit (slope_limited), 1/kappa (sampled)
 N_CP = 42
 
 # ---- controller state (float64 array) ----------------------------------------------------
@@ -101,7 +107,12 @@ CS_N_SIDE_ACT = 34   # ticks with the side controller active
 CS_SAFE = 35         # 1: safe state (no coupling, damping only) set by the runtime
 CS_PPC_YLO = 36      # PPC slope-limit points (mirrored y = sign e/A), warm starts
 CS_PPC_YHI = 37
-N_CS = 38
+CS_PPC_RPREV = 38    # sampled PPC: last tick's own r (3)
+CS_PPC_CPREV = 41    # sampled PPC: last tick's applied controller torque (3) [unit]: motor
+                     # torque after saturation, less gravity compensation
+CS_PPC_Y = 44        # sampled PPC: last tick's predicted y = sign e^/A (3), warm start
+CS_PPC_HIST = 47     # sampled PPC: 1 once RPREV/CPREV hold a tick of history (0 after safe state)
+N_CS = 48
 
 # ---- per-tick recording row (float64) ----------------------------------------------------
 REC_COLUMNS = (

@@ -18,6 +18,10 @@ from __future__ import annotations
 import math
 
 from ..jit import model_helper, njit
+from .layout import (
+    CP_A0, CP_AINF, CP_BETA, CP_D_PPC, CP_H_PPC, CP_L_PPC, CP_PPC_GMAX, CP_X_CLIP,
+    CS_PPC_CPREV, CS_PPC_RPREV, CS_PPC_HIST, CS_PPC_SIGN, CS_PPC_Y,
+)
 
 
 @model_helper
@@ -135,3 +139,167 @@ def ppc_output(e, A, H, sign, d, x_clip, g_max, y_lo, y_hi):
         F = d * R1 * R / A
     F += g_max * A * (y - yb)          # linear continuation beyond the slope limit
     return sign * F, violated
+
+
+# ---- the sampled-data law (ppc=sampled, docs/model.md section 7) ---------------------------
+# A Newton step shorter than this ends the solve of ppc_sampled_root with the stepped-to point
+# (its error is then about |phi''/(2 phi')| s^2 < 1e-15 where the root lies).
+PPC_SAMPLED_STEP_TOL = 1e-8
+
+
+@njit
+def ppc_sampled_root(z, c, H, y0, lo, hi):
+    """The y in [lo, hi] with phi(y) = y + c R(y) R'(y) = z (R of (29), e(0) >= 0 branch).
+
+    phi is strictly increasing (phi' = 1 + c (R R')' >= 1 where (R R')' >= 0) and runs
+    from -inf to +inf over (-H, 1), so the root is unique; ``lo`` / ``hi`` are returned
+    when it lies beyond them (the x_clip margin). Safeguarded Newton from the warm start
+    ``y0``: a step that leaves the bracket is replaced by bisection, and an end of the
+    bracket is evaluated only when a step would cross it.
+
+    Returns
+    -------
+    y : float
+    at_end : bool
+        True when y is ``lo`` or ``hi`` (the equation then does not hold).
+    """
+    a = lo
+    b = hi
+    a_known = False   # phi(a) - z < 0 verified (else a is only the domain's end)
+    b_known = False
+    y = min(max(y0, lo), hi)
+    for _ in range(80):
+        R, R1, R2, _ = _rr(y, H)
+        f = y + c * R * R1 - z
+        if f == 0.0:
+            return y, False
+        if f < 0.0:
+            if y == hi:
+                return hi, True
+            a = y
+            a_known = True
+        else:
+            if y == lo:
+                return lo, True
+            b = y
+            b_known = True
+        yn = y - f / (1.0 + c * (R1 * R1 + R * R2))
+        if yn >= b:
+            yn = 0.5 * (y + b) if b_known else hi
+        elif yn <= a:
+            yn = 0.5 * (y + a) if a_known else lo
+        elif abs(yn - y) <= PPC_SAMPLED_STEP_TOL:
+            return yn, False
+        if abs(yn - y) <= 1e-15 * (1.0 + abs(y)):
+            return yn, False
+        y = yn
+    return y, False
+
+
+@njit
+def ppc_output_sampled(e0, A_next, H, sign, d, x_clip, kappa, y0):
+    """The sampled-data PPC output for one joint (docs/model.md section 7).
+
+    Solves u = F(e0 - kappa u) with F the printed law d dR R (30), (55)-(56) at the next
+    tick's envelope: e0 is the error predicted one tick ahead with everything but this
+    output, kappa u what the output held over the tick adds to the change of e (kappa =
+    h torque_unit / J_min, the most it can). So u is the printed barrier evaluated at the
+    predicted next error, which the root keeps inside the envelope (x_clip inside it).
+
+    Parameters
+    ----------
+    e0 : float
+        Predicted next error without this tick's PPC output.
+    A_next : float
+        Envelope at the next tick, A(t + h).
+    H, sign, d, x_clip : float
+        As :func:`ppc_output`.
+    kappa : float
+        h torque_unit / J_min [unit of e per controller unit, per tick]; 0: the printed
+        law on e0.
+    y0 : float
+        Warm start (last tick's y).
+
+    Returns
+    -------
+    out : float
+        The PPC output [controller units].
+    y : float
+        The mirrored predicted error sign (e0 - kappa out) / A_next, in [-H + x_clip,
+        1 - x_clip].
+    """
+    z = sign * e0 / A_next
+    c = kappa * d / (A_next * A_next)
+    y, at_end = ppc_sampled_root(z, c, H, y0, -H + x_clip, 1.0 - x_clip)
+    if at_end or kappa == 0.0:
+        R, R1, _, _ = _rr(y, H)
+        return sign * d * R1 * R / A_next, y
+    return sign * (z - y) * A_next / kappa, y
+
+
+@njit
+def ppc_sampled_tick(e, rr, r, fz, gcb, t_next, A, cp, cs, out):
+    """The sampled-data PPC of one side for one tick: ``out[j]`` for the three joints.
+
+    Its own compiled function (not inlined into ``side_tick``), so that the code of the other
+    PPC laws compiles exactly as before it existed (``ppc=slope_limited`` bit for bit).
+
+    Parameters
+    ----------
+    e, rr, r, fz : ndarray (3,)
+        Tracking error, remote and own r, fuzzy output of this tick.
+    gcb : float
+        The channel controller's coefficient on r in the law: -beta G_cm (master, (59)),
+        +beta G_cs (slave, (60)).
+    t_next : float
+        Time of the next tick [s] (the prediction's envelope is A(t_next)).
+    A : float
+        Envelope this tick (violations are counted against it).
+    cp, cs : ndarray
+        Controller parameters (``CP_*``) and state (``CS_*``; updated: the last e, the warm
+        starts; :func:`ppc_sampled_applied` stores the applied torque after the tick).
+    out : ndarray (3,)
+        Receives the PPC outputs [controller units].
+
+    Returns
+    -------
+    int
+        Joints whose e lies outside the envelope (-H A, A) (mirrored: (-A, H A)) this tick.
+    """
+    H = cp[CP_H_PPC]
+    beta = cp[CP_BETA]
+    A_next = performance_bound(t_next, cp[CP_A0], cp[CP_AINF], cp[CP_L_PPC])
+    kappa = 1.0 / cp[CP_PPC_GMAX]           # h torque_unit / J_min
+    hist = cs[CS_PPC_HIST] > 0.0
+    n_viol = 0
+    for j in range(3):
+        # this tick's controller torque without the PPC, before the side's own passivity
+        # controller (which acts after it and shows up in next tick's applied torque)
+        other = beta * (rr[j] - r[j]) + gcb * r[j] - fz[j]
+        if hist:
+            # own r one tick ahead without this tick's torque: r + v - kappa (applied last
+            # tick) with v = r - r_prev its last change; the remote r held as received
+            # (a burst of packets after a delay drop is not extrapolated)
+            e0 = (rr[j] - 2.0 * r[j] + cs[CS_PPC_RPREV + j]
+                  + kappa * (cs[CS_PPC_CPREV + j] - other))
+        else:
+            e0 = e[j] - kappa * other
+        sgn = cs[CS_PPC_SIGN + j]
+        u, y = ppc_output_sampled(e0, A_next, H, sgn, cp[CP_D_PPC], cp[CP_X_CLIP], kappa,
+                                  cs[CS_PPC_Y + j])
+        cs[CS_PPC_Y + j] = y
+        cs[CS_PPC_RPREV + j] = r[j]
+        out[j] = u
+        ye = sgn * e[j] / A
+        if not (-H < ye < 1.0):
+            n_viol += 1
+    cs[CS_PPC_HIST] = 1.0
+    return n_viol
+
+
+@njit
+def ppc_sampled_applied(cs, tau_nm, grav, unit):
+    """Store this tick's applied controller torque (motor torque after saturation, less
+    gravity compensation) [controller units] for the next tick's prediction."""
+    for j in range(3):
+        cs[CS_PPC_CPREV + j] = (tau_nm[j] - grav[j]) / unit

@@ -31,9 +31,10 @@ from .layout import (
     CP_LEAK, CP_M_IMP, CP_MU, CP_N_SUB, CP_NORM_FLOOR, CP_OBSERVER, CP_PPC_GMAX, CP_PPC_ON, CP_Q_RANGE,
     CP_QD_RANGE, CP_ROLE, CP_SAFE_DAMP, CP_SIDE_PC_ON, CP_THETA_MAX, CP_TORQUE_UNIT,
     CP_WAVE_RATE_GAIN, CP_X_CLIP, CS_E_CHAN, CS_E_SIDE, CS_HAVE_RX, CS_N_CAP, CS_N_CHAN_ACT,
-    CS_N_REJECT, CS_N_SAT, CS_N_SIDE_ACT, CS_N_VIOL, CS_PPC_SIGN, CS_PPC_YHI, CS_PPC_YLO, CS_RATE_EST, CS_RX_Q,
+    CS_N_REJECT, CS_N_SAT, CS_N_SIDE_ACT, CS_N_VIOL, CS_PPC_HIST, CS_PPC_SIGN,
+    CS_PPC_YHI, CS_PPC_YLO, CS_RATE_EST, CS_RX_Q,
     CS_RX_QD, CS_RX_SEQ, CS_RX_TAU, CS_RX_TSEND, CS_RX_WAVE, CS_SAFE, CS_SEQ_TX,
-    CS_TAU_EXT, CS_TAU_PREV, CS_TICK, CTRL_PD_D, CTRL_WAVE, N_CS, N_RULES, OBS_EXACT,
+    CS_TAU_EXT, CS_TAU_PREV, CS_TICK, CTRL_PD_D, CTRL_WAVE, N_CS, PPC_OFF, PPC_SAMPLED, N_RULES, OBS_EXACT,
     PK_Q, PK_QD, PK_SEQ, PK_TAU, PK_TSEND, PK_WAVE, PK_WIDTH, R_A, R_COUT, R_CIN, R_E,
     R_EC, R_ES, R_F, R_GC, R_GS, R_NRX, R_NSAT, R_NVIOL, R_PC, R_PCP, R_PCS, R_PCX, R_PPC,
     R_PS, R_PSS, R_Q, R_QD, R_QR, R_R, R_RR, R_RXAGE, R_RXSEQ, R_SAFE, R_T, R_TAU, R_TEST,
@@ -48,7 +49,9 @@ from .plant import (
     PLANT_WORK_SIZE, PS_END_TRIG, PS_FRIC, PS_FRIC_GIVEN, PS_FRIC_V, gravity, plant_step,
     same_friction, saturate_torque,
 )
-from .ppc import performance_bound, ppc_output, ppc_slope_limit
+from .ppc import (
+    performance_bound, ppc_output, ppc_sampled_applied, ppc_sampled_tick, ppc_slope_limit,
+)
 from .wave import decode_master, decode_slave, wave_backward, wave_forward
 
 SideState = namedtuple("SideState", "x fo fo_est cs theta work vec")
@@ -212,6 +215,7 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
             send[j] = 0.0
             rr[j] = r[j]
             e[j] = 0.0
+        cs[CS_PPC_HIST] = 0.0   # the sampled PPC restarts its prediction afterwards
     elif ctrl == CTRL_PD_D:
         # PD+d (ref [17]): tau = -K (q - q_r(t-T)) - K_d (qd - s qd_r(t-T)) - B qd,
         # s = sqrt(1 - mu) (0 when mu >= 1); remote values held as received
@@ -316,9 +320,13 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
             cs[CS_N_CHAN_ACT] += 1.0
 
         # ---- PPC (55)-(56) and fuzzy (57), (61)-(62) ---------------------------------------
-        g_max = cp[CP_PPC_GMAX]
+        # law: PPC_SAMPLED (default), PPC_SLOPE_LIMITED, PPC_PRINTED (the slope-limited
+        # code with g_max = inf, set by controllers.resolve_plant_dependent) or PPC_OFF;
+        # docs/model.md section 7
+        law = int(cp[CP_PPC_ON])
+        g_max = cp[CP_PPC_GMAX]        # inf for PPC_PRINTED (set at the edge)
         H = cp[CP_H_PPC]
-        if cp[CP_PPC_ON] > 0.0 and not math.isinf(g_max):
+        if law != PPC_OFF and law != PPC_SAMPLED and not math.isinf(g_max):
             c = g_max * A * A / cp[CP_D_PPC]
             if c <= (1.0 / H + 1.0) ** 2:      # even the slope at e = 0 is too steep
                 cs[CS_PPC_YLO] = 0.0
@@ -332,7 +340,7 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         for j in range(3):
             if cs[CS_TICK] == 0.0:
                 cs[CS_PPC_SIGN + j] = 1.0 if e[j] >= 0.0 else -1.0
-            if cp[CP_PPC_ON] > 0.0:
+            if law != PPC_OFF and law != PPC_SAMPLED:
                 out, viol = ppc_output(e[j], A, H, cs[CS_PPC_SIGN + j], cp[CP_D_PPC],
                                        cp[CP_X_CLIP], g_max, cs[CS_PPC_YLO], cs[CS_PPC_YHI])
                 ppc[j] = out
@@ -342,6 +350,9 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
                 fz[j] = fuzzy_output_and_update(
                     st.theta[j], x[3 + j], x[j], cp[CP_QD_RANGE], cp[CP_Q_RANGE], -e[j],
                     cp[CP_LAMBDA], cp[CP_LEAK], cp[CP_THETA_MAX], dt)
+        if law == PPC_SAMPLED:
+            gcb = -beta * G_c if master else beta * G_c
+            n_viol += ppc_sampled_tick(e, rr, r, fz, gcb, t + dt, A, cp, cs, ppc)
 
         # ---- control law before the side's own passivity controller -----------------------
         # master: tau_pre = beta(r_s(t-T2) - r_m) - beta G_cm r_m + ppc - f^   (59)
@@ -393,6 +404,8 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
     for j in range(3):
         tau_nm[j] = unit * tau[j] + grav[j]
     n_sat = saturate_torque(tau_nm, pp, tau_nm)
+    if cp[CP_PPC_ON] == PPC_SAMPLED:
+        ppc_sampled_applied(cs, tau_nm, grav, unit)
     cs[CS_N_SAT] += n_sat
     cs[CS_N_VIOL] += n_viol
     cs[CS_E_CHAN] += P_c_star * dt
