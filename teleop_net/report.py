@@ -12,6 +12,11 @@ seed's Figs. 5-18 (Sun, Naghdy, Du 2017, section 5):
     and P_m, P_m*, P_s, P_s* (49)-(54), and the passivity controllers' gains.
 (d) ``fuzzy.png``: fuzzy outputs f^ (57) of both sides (Figs. 11, 18).
 (e) ``delays.png``: T1(t), T2(t) and the age of the held sample on each side.
+(f) ``envelope.png``: e/A(t) per joint on both sides, against the envelope's edges (1, -H)
+    (mirrored to (H, -1) for a joint whose e(0) < 0), with the ticks outside counted: how
+    well the run's PPC law kept its envelope (docs/model.md section 7).
+    :func:`figure_envelope_compare` draws it for several runs, one row each (e.g. the PPC
+    laws side by side: ``docs/figures/ppc_e_over_A.py``).
 
 Each figure is built by a ``figure_*(run) -> (fig, series)`` function: ``series`` maps a
 name to the exact array plotted, and every plotted line carries that name as its ``gid``
@@ -243,12 +248,94 @@ def figure_delays(run: dict):
     return _finish(fig, run, "Time delays and received-sample age", series)
 
 
+E_OVER_A_YLIM = 1.6   # e/A axes span +-this; ticks beyond it are counted in the legend
+
+
+def _e_over_A(rec, j):
+    """e_j/A and whether joint j's envelope is (-H, 1) (e_j(0) >= 0) rather than (-1, H)."""
+    x = rec[f"e{j}"] / rec["A"]
+    return x, bool(x[0] >= 0) if len(x) else True
+
+
+def _envelope_axes(ax, rec, side: str, H: float, series: dict, prefix: str, t):
+    """e/A of the three joints of one side in one axes, the edges, and the counts."""
+    colors = ("tab:blue", "tab:orange", "tab:green")
+    for j in JOINTS:
+        x, pos = _e_over_A(rec, j)
+        hi, lo = (1.0, -H) if pos else (H, -1.0)
+        out = int(np.count_nonzero(~((x > lo) & (x < hi))))
+        beyond = int(np.count_nonzero(np.abs(x) > E_OVER_A_YLIM))
+        edges = "(-H, 1)" if pos else "(-1, H)"
+        label = (f"joint {j + 1} {edges}: {out} outside"
+                 + (f", {beyond} off the axes" if beyond else ""))
+        _line(ax, t, x, f"{prefix}x_{side}{j}", series, label=label, color=colors[j], lw=0.7)
+    # the edges: (1, -H) for joints with e(0) >= 0, (H, -1) for the others
+    for v, style in ((1.0, "-"), (-H, "--"), (H, "--"), (-1.0, "-")):
+        ax.axhline(v, color="tab:red", ls=style, lw=0.8, alpha=0.6)
+    ax.set_ylim(-E_OVER_A_YLIM, E_OVER_A_YLIM)
+    ax.legend(loc="upper right", fontsize=7)
+    ax.grid(alpha=0.3)
+
+
+def figure_envelope(run: dict):
+    """(f) e/A(t) per joint, master and slave, against the envelope (26)-(27).
+
+    The envelope in units of A is (-H, 1) for a joint whose e(0) >= 0 and (-1, H) for the
+    others (red: solid 1 / -1, dashed H / -H); each joint's legend counts its ticks outside.
+    ``series`` keys: ``t``, ``x_m{j}``, ``x_s{j}`` (e_j / A of master and slave).
+    """
+    plt = _plt()
+    m, s, t, series = _sides(run)
+    H = envelope_H(run.get("config", {}))
+    fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True, squeeze=False)
+    for ax, rec, side, name in ((axes[0, 0], m, "m", "master e_m/A"),
+                                (axes[1, 0], s, "s", "slave e_s/A")):
+        _envelope_axes(ax, rec, side, H, series, "", t)
+        ax.set_ylabel(f"{name} [1]")
+    axes[-1, 0].set_xlabel("t [s]")
+    return _finish(fig, run, f"Errors over the PPC envelope, e/A (H={H:g})", series)
+
+
+def figure_envelope_compare(runs):
+    """e/A(t) of several runs, one row each, master and slave side by side.
+
+    Parameters
+    ----------
+    runs : sequence of (label, run)
+        ``run`` as :func:`teleop_net.recording.read_run` returns it.
+
+    Returns ``(fig, series)``; ``series`` keys ``t{i}``, ``{i}:x_m{j}``, ``{i}:x_s{j}`` for
+    run ``i`` (0-based).
+    """
+    plt = _plt()
+    series: dict[str, np.ndarray] = {}
+    fig, axes = plt.subplots(len(runs), 2, figsize=(13, 2.6 * len(runs) + 0.8), sharex=True,
+                             squeeze=False)
+    for i, (label, run) in enumerate(runs):
+        m, s, t, _ = _sides(run)
+        series[f"t{i}"] = t
+        H = envelope_H(run.get("config", {}))
+        for k, (rec, side) in enumerate(((m, "m"), (s, "s"))):
+            ax = axes[i, k]
+            _envelope_axes(ax, rec, side, H, series, f"{i}:", t)
+            ax.set_title(f"{label}: {'master e_m/A' if side == 'm' else 'slave e_s/A'}",
+                         fontsize=9)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    c = runs[0][1].get("config", {}) if runs else {}
+    bits = [str(c.get(k)) for k in ("profile", "scenario") if c.get(k) is not None]
+    fig.suptitle("Errors over the PPC envelope, e/A" + (f" — {' / '.join(bits)}" if bits else ""))
+    fig.tight_layout()
+    return fig, series
+
+
 FIGURES = (
     ("position", figure_position, "Position tracking and errors against the PPC envelope"),
     ("torque", figure_torque, "Torque tracking: tau_h, tau_e and measured tau*"),
     ("power", figure_power, "Observed power before/after control, passivity controller gains"),
     ("fuzzy", figure_fuzzy, "Fuzzy logic controller outputs"),
     ("delays", figure_delays, "Delays T1/T2 and held-sample age"),
+    ("envelope", figure_envelope, "Errors over the PPC envelope, e/A per joint"),
 )
 
 

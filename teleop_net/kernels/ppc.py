@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 
-from ..jit import model_helper, njit
+from ..jit import model_helper, model_kernel, njit
 from .layout import (
     CP_A0, CP_AINF, CP_BETA, CP_D_PPC, CP_H_PPC, CP_L_PPC, CP_PPC_GMAX, CP_X_CLIP,
     CS_PPC_CPREV, CS_PPC_RPREV, CS_PPC_HIST, CS_PPC_SIGN, CS_PPC_Y,
@@ -143,11 +143,12 @@ def ppc_output(e, A, H, sign, d, x_clip, g_max, y_lo, y_hi):
 
 # ---- the sampled-data law (ppc=sampled, docs/model.md section 7) ---------------------------
 # A Newton step shorter than this ends the solve of ppc_sampled_root with the stepped-to point
-# (its error is then about |phi''/(2 phi')| s^2 < 1e-15 where the root lies).
-PPC_SAMPLED_STEP_TOL = 1e-8
+# (its error is then about |phi''/(2 phi')| s^2, < 1e-13 where the roots lie; the output's
+# error is that times A/kappa, < 1e-10 controller units; tests/test_control_kernels.py).
+PPC_SAMPLED_STEP_TOL = 1e-7
 
 
-@njit
+@model_helper
 def ppc_sampled_root(z, c, H, y0, lo, hi):
     """The y in [lo, hi] with phi(y) = y + c R(y) R'(y) = z (R of (29), e(0) >= 0 branch).
 
@@ -196,7 +197,7 @@ def ppc_sampled_root(z, c, H, y0, lo, hi):
     return y, False
 
 
-@njit
+@model_helper
 def ppc_output_sampled(e0, A_next, H, sign, d, x_clip, kappa, y0):
     """The sampled-data PPC output for one joint (docs/model.md section 7).
 
@@ -237,7 +238,7 @@ def ppc_output_sampled(e0, A_next, H, sign, d, x_clip, kappa, y0):
     return sign * (z - y) * A_next / kappa, y
 
 
-@njit
+@model_kernel
 def ppc_sampled_tick(e, rr, r, fz, gcb, t_next, A, cp, cs, out):
     """The sampled-data PPC of one side for one tick: ``out[j]`` for the three joints.
 
@@ -297,7 +298,7 @@ def ppc_sampled_tick(e, rr, r, fz, gcb, t_next, A, cp, cs, out):
     return n_viol
 
 
-@njit
+@model_kernel
 def ppc_sampled_applied(cs, tau_nm, grav, unit):
     """Store this tick's applied controller torque (motor torque after saturation, less
     gravity compensation) [controller units] for the next tick's prediction."""
