@@ -61,3 +61,28 @@ def fuzzy_basis(qd, q, qd_range, q_range, n_mf):
         return m
     s = np.outer(mu(qd, qd_range), mu(q, q_range)).ravel()
     return s / s.sum()
+
+
+def ppc_printed_plus(y, H, d, A):
+    """The printed law d R'(y) R(y) / A on the e(0) >= 0 branch, y = e / A."""
+    R = np.log((H + y) / (H * (1 - y)))
+    return d * (1 / (H + y) + 1 / (1 - y)) * R / A
+
+
+def ppc_sampled_root(z, c, H, lo, hi, iters=200):
+    """The y in [lo, hi] with y + c R(y) R'(y) = z, by plain bisection (ends when beyond)."""
+    def phi(y):
+        R = np.log((H + y) / (H * (1 - y)))
+        return y + c * R * (1 / (H + y) + 1 / (1 - y)) - z
+    if phi(hi) <= 0:
+        return hi
+    if phi(lo) >= 0:
+        return lo
+    a, b = lo, hi
+    for _ in range(iters):
+        m = 0.5 * (a + b)
+        if phi(m) < 0:
+            a = m
+        else:
+            b = m
+    return 0.5 * (a + b)

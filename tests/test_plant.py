@@ -484,7 +484,8 @@ def test_lockstep_matches_previous_implementation_over_a_short_horizon():
     confirming PPC solver; values pinned below) to round-off. Measured: <= 1.4e-17 rad and
     2e-16 rad/s over the first 1 s (free) and 5 s (contact); later, in free motion, a
     discrete event of the controller (fuzzy cell / gain switching) amplifies the round-off
-    to ~1e-4 rad, as any change of the last bit does."""
+    to ~1e-4 rad, as any change of the last bit does. The PPC law of that implementation is
+    ``ppc=slope_limited`` (the default became ``sampled`` with issue 15)."""
     from teleop_net import sim
     from teleop_net.kernels.layout import R_Q, R_QD
 
@@ -499,7 +500,8 @@ def test_lockstep_matches_previous_implementation_over_a_short_horizon():
                      2.754521170853207e-06]),
     }
     for scen, (xm, xs) in pinned.items():
-        res = sim.run_experiment(sim.make_experiment("proposed", "slow_varying", scen, 1.0, 0))
+        res = sim.run_experiment(sim.make_experiment("proposed,ppc=slope_limited", "slow_varying",
+                                                     scen, 1.0, 0))
         np.testing.assert_allclose(res.rec_m[999, R_Q:R_QD + 3], xm, rtol=0, atol=1e-14)
         np.testing.assert_allclose(res.rec_s[999, R_Q:R_QD + 3], xs, rtol=0, atol=1e-14)
 

@@ -111,6 +111,32 @@ def test_fuzzy_and_delay_figures(run):
     np.testing.assert_array_equal(series["rx_age_s"], s["rx_age"])
 
 
+def test_envelope_figure_plots_e_over_A_and_counts_the_ticks_outside(run):
+    m, s = run["master"], run["slave"]
+    fig, series = report.figure_envelope(run)
+    lines = check_lines_match(fig, series)
+    H = 0.4
+    assert set(lines) == {f"x_{side}{j}" for side in "ms" for j in range(3)}
+    for side, rec in (("m", m), ("s", s)):
+        for j in range(3):
+            x = rec[f"e{j}"] / rec["A"]
+            np.testing.assert_array_equal(series[f"x_{side}{j}"], x)
+            lo, hi = (-H, 1.0) if rec[f"e{j}"][0] >= 0 else (-1.0, H)
+            out = int(np.count_nonzero(~((x > lo) & (x < hi))))
+            assert f"joint {j + 1} " in lines[f"x_{side}{j}"].get_label()
+            assert f": {out} outside" in lines[f"x_{side}{j}"].get_label()
+    assert sum(int(np.sum(rec["n_viol"])) for rec in (m, s)) == sum(
+        int(lines[k].get_label().split(": ")[1].split(" ")[0]) for k in lines)
+
+
+def test_envelope_compare_draws_one_row_per_run(run):
+    other = {**run, "config": {**run["config"], "controller": "proposed,H=0.4,ppc=slope_limited"}}
+    fig, series = report.figure_envelope_compare([("a", run), ("b", other)])
+    lines = check_lines_match(fig, series)
+    assert len(fig.axes) == 4 and len(lines) == 12
+    np.testing.assert_array_equal(series["1:x_s2"], run["slave"]["e2"] / run["slave"]["A"])
+
+
 def test_delay_figure_without_delays(run):
     fig, series = report.figure_delays({**run, "delays": None})
     assert "T1" not in series and set(lines_by_gid(fig)) == {"rx_age_m", "rx_age_s"}
@@ -127,7 +153,7 @@ def test_make_report_writes_decodable_pngs_and_summary(sim_dir, tmp_path, capsys
     files = report.make_report(sim_dir, out)
     names = [p.name for p in files]
     assert names == ["position.png", "torque.png", "power.png", "fuzzy.png", "delays.png",
-                     "summary.md"]
+                     "envelope.png", "summary.md"]
     for p in files[:-1]:
         img = mpimg.imread(p)
         assert img.ndim == 3 and img.shape[2] in (3, 4)
