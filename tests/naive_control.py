@@ -86,3 +86,11 @@ def ppc_sampled_root(z, c, H, lo, hi, iters=200):
         else:
             b = m
     return 0.5 * (a + b)
+
+
+def rr_prime(y, H):
+    """(R R')'(y) = R'^2 + R R'' on the e(0) >= 0 branch."""
+    R = np.log((H + y) / (H * (1 - y)))
+    R1 = 1 / (H + y) + 1 / (1 - y)
+    R2 = -1 / (H + y) ** 2 + 1 / (1 - y) ** 2
+    return R1 * R1 + R * R2

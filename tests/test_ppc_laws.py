@@ -72,11 +72,13 @@ def test_unknown_law_is_one_line_exit_2():
        st.floats(-0.9, 0.9))
 def test_sampled_root_equals_bisection(z, c, h, y0):
     lo, hi = -h + XC, 1.0 - XC
-    y, at_end = ppc.ppc_sampled_root(z, c, h, y0 * min(h, 1.0), lo, hi)
+    y, at_end, dydz = ppc.ppc_sampled_root(z, c, h, y0 * min(h, 1.0), lo, hi)
     ref = nv.ppc_sampled_root(z, c, h, lo, hi)
     assert lo <= y <= hi
     assert abs(y - ref) <= 1e-9 * max(1.0, abs(ref)) + 1e-12
     assert at_end == (ref in (lo, hi))
+    if not at_end:               # 1/phi' a step from the root (only the warm start uses it)
+        assert dydz == pytest.approx(1.0 / (1.0 + c * nv.rr_prime(y, h)), rel=1e-3)
 
 
 @settings(max_examples=300, deadline=None)
@@ -91,7 +93,7 @@ def test_sampled_output_is_the_printed_barrier_in_steady_state(y, A, sign, kappa
     y_lo, y_hi = -H + XC, 1.0 - XC
     if not (y_lo < y < y_hi):
         return
-    u, yp = ppc.ppc_output_sampled(e + kappa * F, A, H, sign, D, XC, kappa, 0.0)
+    u, yp, _, _ = ppc.ppc_output_sampled(e + kappa * F, A, H, sign, D, XC, kappa, 0.0, 0.0, 0.0)
     assert u == pytest.approx(F, rel=1e-7, abs=1e-7)
     assert yp == pytest.approx(y, abs=1e-9)
 
@@ -100,11 +102,11 @@ def test_sampled_output_is_the_printed_barrier_in_steady_state(y, A, sign, kappa
 @given(st.floats(-1e6, 1e6), st.floats(0.05, 2.5), st.sampled_from([1.0, -1.0]),
        st.floats(1e-3, 0.02))
 def test_sampled_output_finite_monotone_and_inside(e0, A, sign, kappa):
-    u, y = ppc.ppc_output_sampled(e0, A, H, sign, D, XC, kappa, 0.0)
+    u, y, z, dydz = ppc.ppc_output_sampled(e0, A, H, sign, D, XC, kappa, 0.0, 0.0, 0.0)
     assert math.isfinite(u) and -H + XC <= y <= 1.0 - XC      # the prediction stays inside
     assert u * e0 >= 0 or abs(u) < 1e-9
     step = 1e-6 * max(A, abs(e0))
-    u2, _ = ppc.ppc_output_sampled(e0 + step, A, H, sign, D, XC, kappa, y)
+    u2, _, _, _ = ppc.ppc_output_sampled(e0 + step, A, H, sign, D, XC, kappa, y, z, dydz)
     # monotone, and its slope below 1/kappa (the resolvent of a monotone map) inside
     assert u2 >= u - 1e-9 * max(1.0, abs(u))
     if y < 1.0 - XC - 1e-6 and y > -H + XC + 1e-6:
@@ -194,8 +196,8 @@ def _linearised_radius(name, inertia_scale, n=400, seed=0):
         for j in range(3):
             e0 = rng.uniform(-0.45, 0.95) * A + kappa * rng.uniform(0, 200)
             h_ = 1e-7 * A
-            u1, _ = ppc.ppc_output_sampled(e0 - h_, A, H, 1.0, D, XC, kappa, 0.0)
-            u2, _ = ppc.ppc_output_sampled(e0 + h_, A, H, 1.0, D, XC, kappa, 0.0)
+            u1, _, _, _ = ppc.ppc_output_sampled(e0 - h_, A, H, 1.0, D, XC, kappa, 0, 0, 0)
+            u2, _, _, _ = ppc.ppc_output_sampled(e0 + h_, A, H, 1.0, D, XC, kappa, 0, 0, 0)
             s[j] = (u2 - u1) / (2 * h_)
         S, I, Z = np.diag(s), np.eye(3), np.zeros((3, 3))
         T = np.block([[I - 2 * Kt @ S, Kt @ S, -kappa * Kt @ S], [I, Z, Z],

@@ -112,7 +112,9 @@ CS_PPC_CPREV = 41    # sampled PPC: last tick's applied controller torque (3) [u
                      # torque after saturation, less gravity compensation
 CS_PPC_Y = 44        # sampled PPC: last tick's predicted y = sign e^/A (3), warm start
 CS_PPC_HIST = 47     # sampled PPC: 1 once RPREV/CPREV hold a tick of history (0 after safe state)
-N_CS = 48
+CS_PPC_Z = 48        # sampled PPC: last tick's z = sign e0/A (3), with DYDZ the warm start
+CS_PPC_DYDZ = 51     # sampled PPC: last tick's dy/dz at the root (3)
+N_CS = 54
 
 # ---- per-tick recording row (float64) ----------------------------------------------------
 REC_COLUMNS = (
