@@ -9,8 +9,11 @@ Times :func:`teleop_net.sim._lockstep` (both sides, both delay lines; set-up and
 not timed) for ``proposed,ppc=LAW`` with LAW in sampled, slope_limited, printed, off, in
 one process, the laws interleaved round by round so that they share the machine's state;
 reports the median us per tick of every law over all its runs, the fastest run, and the
-ratio of the medians to ``slope_limited`` (the law before issue 15). Prints a markdown
-table and one JSON line (``BENCH_JSON {...}``).
+ratio of the medians to ``slope_limited`` (the law before issue 15). Then the PPC alone:
+the three joints' outputs of one side per tick along the slave's recorded errors of one run
+(sampled: :func:`ppc_output_sampled` on the extrapolated error, with its warm start;
+slope_limited: the two slope-limit roots and :func:`ppc_output`), ns per side-tick, the
+same loops interleaved. Prints markdown tables and one JSON line (``BENCH_JSON {...}``).
 """
 
 from __future__ import annotations
@@ -51,6 +54,64 @@ def time_law(ctrl: str, duration: float, repeats: int, profile: str, scenario: s
     return [t / n * 1e6 for t in timed]
 
 
+def _kernel_loops():
+    import numpy as np
+    from teleop_net.jit import njit
+    from teleop_net.kernels import ppc
+
+    @njit
+    def sampled(E, A, kappa):
+        s = 0.0
+        y, z, dz = np.zeros(3), np.zeros(3), np.zeros(3)
+        for k in range(1, E.shape[0]):
+            for j in range(3):
+                e0 = 2.0 * E[k, j] - E[k - 1, j]
+                u, y[j], z[j], dz[j] = ppc.ppc_output_sampled(
+                    e0, A[k], 0.5, 1.0, 4.0, 1e-3, kappa, y[j], z[j], dz[j])
+                s += u
+        return s
+
+    @njit
+    def slope_limited(E, A, g):
+        s = 0.0
+        yhi = 0.0
+        ylo = 0.0
+        for k in range(1, E.shape[0]):
+            c = g * A[k] * A[k] / 4.0
+            if c <= 9.0:
+                yhi = 0.0
+                ylo = 0.0
+            else:
+                yhi = ppc.ppc_slope_limit(c, 0.5, yhi if yhi > 0 else 0.5, -0.499, 0.999)
+                ylo = ppc.ppc_slope_limit(c, 0.5, ylo if ylo < 0 else -0.25, -0.499, 0.999)
+            for j in range(3):
+                u, _ = ppc.ppc_output(E[k, j], A[k], 0.5, 1.0, 4.0, 1e-3, g, ylo, yhi)
+                s += u
+        return s
+
+    return sampled, slope_limited
+
+
+def time_kernels(duration: float, rounds: int, profile: str, scenario: str) -> dict:
+    """ns per side-tick of the PPC alone along a recorded run's slave errors."""
+    from teleop_net import sim
+    from teleop_net.kernels.layout import CP_PPC_GMAX, R_A, R_E
+
+    res = sim.run_experiment(sim.make_experiment("proposed", profile, scenario, duration, 0))
+    g = float(sim.make_sides(res.experiment)[1].params.cp[CP_PPC_GMAX])
+    E, A = res.rec_s[:, R_E:R_E + 3].copy(), res.rec_s[:, R_A].copy()
+    sampled, slope = _kernel_loops()
+    sampled(E, A, 1.0 / g)
+    slope(E, A, g)
+    out = {"sampled": [], "slope_limited": []}
+    for _ in range(rounds):
+        for name, f, arg in (("sampled", sampled, 1.0 / g), ("slope_limited", slope, g)):
+            t0 = time.perf_counter()
+            f(E, A, arg)
+            out[name].append((time.perf_counter() - t0) / E.shape[0] * 1e9)
+    return {k: statistics.median(v) for k, v in out.items()}
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -79,7 +140,11 @@ def main(argv=None) -> dict:
     for law in LAWS:
         print(f"| {law} | {med[law]:.3f} | {min(runs[law]):.3f} | "
               f"{med[law] / med['slope_limited']:.3f} |")
-    result = {"machine": info, "command": cmd, "us_per_tick": med,
+    kern = time_kernels(args.duration, 7 * args.rounds, args.profile, args.scenario)
+    print(f"\nThe PPC alone (3 joints of the slave per tick, median of {7 * args.rounds} loops "
+          f"over {args.duration:g} s): sampled {kern['sampled']:.0f} ns, slope_limited "
+          f"{kern['slope_limited']:.0f} ns per side-tick.")
+    result = {"machine": info, "command": cmd, "us_per_tick": med, "ppc_ns_per_side_tick": kern,
               "min_us_per_tick": {law: min(v) for law, v in runs.items()},
               "ratio_to_slope_limited": {law: med[law] / med["slope_limited"] for law in LAWS}}
     print("BENCH_JSON " + json.dumps(result))

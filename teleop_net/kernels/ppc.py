@@ -2,15 +2,21 @@
 
 A(t) = (A0 - Ainf) exp(-L t) + Ainf (27); x = e/A; the transformation R (29) maps the
 envelope (-H, 1) (when e(0) >= 0) or (-1, H) (when e(0) < 0) onto the real line, and the
-PPC output is d * dR * R with dR = (dR/dx)/A (30), (55)-(56).
+printed PPC output is F(e) = d * dR * R with dR = (dR/dx)/A (30), (55)-(56). Its slope
+grows without bound towards the envelope, and under a 1 kHz zero-order hold a slope above
+about 2 J/h (J the joint inertia, h the period) acting on the velocity part of e is
+unstable: the loop chatters between the torque limits. Three laws (docs/model.md section 7;
+the controller spec's ``ppc=``):
 
-Sampled-data gain limit [choice, docs/model.md section 7]: the slope of the PPC output with
-respect to e grows without bound towards the envelope; under a 1 kHz zero-order hold a
-slope above about 2 J/h (J the joint inertia, h the period) acting on the velocity part of
-e is unstable and the loop chatters between the torque limits. The output therefore
-follows d dR R only where its slope is <= ``g_max`` and continues linearly with slope
-``g_max`` beyond (monotone, continuous, finite everywhere). Errors outside the envelope are
-counted as violations either way.
+* ``sampled`` (:func:`ppc_sampled_tick`, the default): F evaluated at the error predicted
+  one tick ahead, implicit in its own output: u = F(e0 - kappa u), kappa = h unit / J_min.
+  A barrier in steady state (u = F(e)), dead-beat-bounded in transients for any slope of F.
+* ``slope_limited`` (:func:`ppc_output` with a finite ``g_max``): F only where its slope is
+  <= g_max, continued linearly with slope g_max beyond (monotone, continuous, finite); a
+  plain P gain g_max e once g_max A^2/d <= (1/H + 1)^2.
+* ``printed`` (:func:`ppc_output` with ``g_max`` = inf): F as printed.
+
+Errors outside the envelope are counted as violations by every law.
 """
 
 from __future__ import annotations
