@@ -10,7 +10,8 @@ import argparse
 import json
 import sys
 
-from .errors import InputError
+from ..errors import InputError
+from .output import print_json
 
 
 class _Parser(argparse.ArgumentParser):
@@ -18,23 +19,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):
         self.exit(2, f"{self.prog}: {message}\n")
-
-
-def _finite(obj):
-    """NaN/inf -> null, so the output is strict JSON (docs/metrics.md: null = undefined)."""
-    if isinstance(obj, float):
-        return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
-
-
-def _print_json(obj) -> None:
-    from .recording import json_default
-    obj = json.loads(json.dumps(obj, default=json_default))
-    sys.stdout.write(json.dumps(_finite(obj), allow_nan=False) + "\n")
 
 
 def _add_experiment_flags(p):
@@ -48,10 +32,13 @@ def _add_experiment_flags(p):
     p.add_argument("--netem", default=None, help='netem-style spec, e.g. "delay 10ms 2ms loss 1%%"')
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--out", default=None, help="write a run folder here")
+    p.add_argument("--mcap", nargs="?", const="", default=None, metavar="PATH",
+                   help="also write the recording as MCAP (Foxglove, PlotJuggler): PATH, "
+                        "or recording.mcap in the run folder (docs/recordings.md)")
 
 
 def _duration(s: str) -> float:
-    from .limits import check_duration
+    from ..limits import check_duration
     try:
         d = float(s)
     except ValueError:
@@ -62,13 +49,13 @@ def _duration(s: str) -> float:
 def _netem(spec):
     if spec is None:
         return None
-    from .netem import parse_netem
+    from ..model.netem import parse_netem
     return parse_netem(spec, where="--netem")
 
 
 def cmd_sim(args) -> int:
-    from .recording import write_run
-    from .sim import make_experiment, run_experiment
+    from ..observe.recording import write_run
+    from ..sim import make_experiment, run_experiment
     exp = make_experiment(args.controller, args.profile, args.scenario, _duration(args.duration),
                           args.seed, _netem(args.netem))
     res = run_experiment(exp)
@@ -76,14 +63,27 @@ def cmd_sim(args) -> int:
               "profile_source": exp.profile.source, "scenario": exp.scenario,
               "duration_s": exp.duration, "seed": exp.seed, "dt_s": exp.dt,
               "netem": args.netem}
+    if args.mcap == "" and not args.out:
+        raise InputError("--mcap", "PATH", "give a file (sim --mcap PATH) or a run folder (--out DIR)")
     if args.out:
         write_run(args.out, "sim", config, res.metrics,
                   {"master": res.rec_m, "slave": res.rec_s}, res.delays, exp.dt)
+    mcap = None
+    if args.mcap is not None:
+        from ..observe.mcap_export import export_run, write_mcap
+        if args.out:       # the folder just written, as `report --mcap` converts it
+            mcap = export_run(args.out, args.mcap or None)
+        else:
+            from ..observe.recording import delays_structured, run_texts
+            mcap = write_mcap(args.mcap, {"master": res.rec_m, "slave": res.rec_s},
+                              delays_structured(res.delays, exp.dt), dt=exp.dt,
+                              **run_texts("sim", config, res.metrics))
     if args.json:
-        _print_json({"config": config, "metrics": res.metrics})
+        print_json({"config": config, "metrics": res.metrics}
+                    | ({"mcap": mcap} if mcap is not None else {}))
     else:
         from rich.console import Console
-        from .metrics import headline
+        from ..model.metrics import headline
         h = headline(res.metrics)
         Console(stderr=False).print(
             f"[bold]{config['controller']}[/] {exp.profile.name} {exp.scenario} "
@@ -93,27 +93,27 @@ def cmd_sim(args) -> int:
 
 def cmd_paper(args) -> int:
     from pathlib import Path
-    from .paper import markdown_table, rich_table, run_paper
+    from ..paper import markdown_table, rich_table, run_paper
     from rich.console import Console
     err = Console(stderr=True)
     # the shipped sweep spec teleop_net/data/paper_sweep.toml, on the sweep machinery
-    from .limits import check_seed
+    from ..limits import check_seed
     rows = run_paper(_duration(args.duration), check_seed(args.seed, "--seed"), workers=args.workers,
                      scheduler=args.scheduler, out=args.out, show_progress=True)
     md = markdown_table(rows)
     if args.out:
         out = Path(args.out)
         (out / "paper.md").write_text(md + "\n")
-        if not getattr(args, "no_figures", False):   # teleop_net.report per run folder
+        if not getattr(args, "no_figures", False):   # teleop_net.observe.report per run folder
             from rich.progress import Progress
-            from .report import make_report
+            from ..observe.report import make_report
             with Progress(console=err, transient=True) as pb:
                 task = pb.add_task("figures", total=len(rows))
                 for r in rows:
                     make_report(r["run_dir"], progress=False)
                     pb.advance(task)
     if args.json:
-        _print_json({"rows": [{k: r[k] for k in ("experiment", "profile", "scenario", "controller",
+        print_json({"rows": [{k: r[k] for k in ("experiment", "profile", "scenario", "controller",
                                                   "headline", "metrics")} for r in rows]})
     elif args.markdown:
         print(md)
@@ -124,7 +124,7 @@ def cmd_paper(args) -> int:
 
 def cmd_sweep(args) -> int:
     """``sweep SPEC.toml`` runs a sweep; ``sweep report RESULTS`` plots one."""
-    from .sweep import cli_report, cli_run
+    from .sweep import report as cli_report, run as cli_run
     if args.target == "report":
         if not args.results:
             raise InputError("sweep report", "RESULTS", "give a results file or sweep folder")
@@ -134,19 +134,19 @@ def cmd_sweep(args) -> int:
     else:
         summary = cli_run(args)
     if args.json:
-        _print_json(summary)
+        print_json(summary)
     return 0
 
 
 def cmd_profiles(args) -> int:
-    from .profiles import load_profile, profile_from_spec, profile_stats, shipped_names, write_profile
+    from ..model.profiles import load_profile, profile_from_spec, profile_stats, shipped_names, write_profile
     if args.action == "list":
         rows = []
         for name in shipped_names():
             st = profile_stats(load_profile(name))
             rows.append({"name": name, **st})
         if args.json:
-            _print_json({"profiles": rows})
+            print_json({"profiles": rows})
         else:
             for r in rows:
                 print(r["name"], {k: (round(v, 4) if isinstance(v, float) else v)
@@ -157,7 +157,7 @@ def cmd_profiles(args) -> int:
         p = profile_from_spec(args.spec)
         st = profile_stats(p)
         if args.json:
-            _print_json({"name": p.name, "source": p.source, **st})
+            print_json({"name": p.name, "source": p.source, **st})
         else:
             print(p.name, p.source, st)
     elif args.action == "generate":
@@ -170,10 +170,10 @@ def cmd_profiles(args) -> int:
 
 
 def cmd_warm(args) -> int:
-    from .warm import warm
+    from ..runtime.warm import warm
     summary = warm(jobs=args.jobs)
     if args.json:
-        _print_json(summary)
+        print_json(summary)
     else:
         print(f"kernels warm: {summary['compiled']} compiled in {summary['seconds']:.1f} s, "
               f"cache {summary['cache_dir']}", file=sys.stderr)
@@ -245,8 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_runtime_commands(sub) -> None:
-    """Real-time roles, launcher, dashboard, report (teleop_net.runtime_cli)."""
-    from . import certs, conduct_cli, runtime_cli
+    """Real-time roles, launcher, dashboard, report (teleop_net.cli.runtime)."""
+    from ..net import certs
+    from . import conduct as conduct_cli, runtime as runtime_cli
     runtime_cli.add_commands(sub, _add_experiment_flags)
     conduct_cli.add_commands(sub)
     certs.add_commands(sub)
@@ -255,7 +256,7 @@ def _add_runtime_commands(sub) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from .warm import CompileProgress
+    from ..runtime.warm import CompileProgress
     try:
         with CompileProgress():
             return int(args.func(args) or 0)
