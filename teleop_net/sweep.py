@@ -77,7 +77,8 @@ ALLOWED_FAILURES = 3      # a batch is given up after this many of its workers d
 CONNECT_TIMEOUT_S = 5.0   # an unreachable scheduler is reported after this long
 
 AXES = ("profile", "scenario", "netem", "duration", "seed", "operator", "controller")
-TOP_KEYS = {"name", "sample", "samples", "sample_seed", "grid", "params", *AXES}
+TOP_KEYS = {"name", "sample", "samples", "sample_seed", "grid", "params", "describe", "report",
+            *AXES}
 GRID_KEYS = {"label", "params", "samples", *AXES}
 DEFAULTS = {"profile": "slow_varying", "scenario": "free", "netem": None, "duration": 20.0,
             "seed": 0, "operator": None, "controller": "proposed"}
@@ -120,6 +121,8 @@ class SweepSpec:
     mode: str            # grid | random
     sample_seed: int
     grids: tuple
+    describe: bool = False   # add the in.* columns (teleop_net.model.bound) to every row
+    report: tuple = ()       # [[report]] tables: what `sweep report` draws by default
 
 
 @dataclass(frozen=True)
@@ -138,6 +141,7 @@ class Point:
     seed: int
     netem: str | None
     operator: str | None = None  # operator model spec; None: the scenario's default
+    inputs: tuple = ()           # ((name, value), ...): the in.* columns (describe = true)
 
     def columns(self) -> dict:
         d = {"exp_id": self.exp_id, "index": self.index, "label": self.label,
@@ -146,6 +150,8 @@ class Point:
              "seed": self.seed, "netem": self.netem, "operator": self.operator}
         for k, v in self.params:
             d[f"ctrl.{k}"] = v
+        for k, v in self.inputs:
+            d[f"in.{k}"] = v
         return d
 
 
@@ -273,7 +279,50 @@ def parse_spec(raw: dict, source: str = "sweep spec", overrides: dict | None = N
         for k, v in (overrides or {}).items():
             merged[k] = v
         grids.append(_parse_grid(where, merged, mode))
-    return SweepSpec(name, source, mode, sample_seed, tuple(grids))
+    describe = raw.get("describe", False)
+    if not isinstance(describe, bool):
+        raise InputError(source, "describe", "must be true or false")
+    return SweepSpec(name, source, mode, sample_seed, tuple(grids), describe,
+                     _parse_report(source, raw.get("report", [])))
+
+
+REPORT_KEYS = {"name", "where", "x", "y", "by", "metrics", "bound", "agg"}
+
+
+def _parse_report(source: str, raw) -> tuple:
+    """``[[report]]`` tables: each a figure set of ``sweep report`` (its flags by name:
+    ``where`` {column = value or [values]}, ``x``, ``y``, ``by`` [columns], ``metrics``
+    [names], ``bound`` true/false, ``agg``); columns and metrics are checked against the
+    results when the report runs."""
+    if isinstance(raw, dict):
+        raw = [raw]
+    if not isinstance(raw, list):
+        raise InputError(source, "report", "must be a table or an array of tables ([[report]])")
+    out = []
+    for i, r in enumerate(raw):
+        where = f"{source}: [[report]] {i + 1}"
+        if not isinstance(r, dict):
+            raise InputError(where, "report", "must be a table")
+        for k in r:
+            if k not in REPORT_KEYS:
+                raise InputError(where, k, f"unknown key (known: {', '.join(sorted(REPORT_KEYS))})")
+        if not isinstance(r.get("name", f"report{i + 1}"), str):
+            raise InputError(where, "name", "must be a string")
+        for k in ("x", "y", "agg"):
+            if k in r and not isinstance(r[k], str):
+                raise InputError(where, k, "must be a string")
+        for k in ("by", "metrics"):
+            if k in r and not (isinstance(r[k], list) and all(isinstance(v, str) for v in r[k])):
+                raise InputError(where, k, "must be a list of strings")
+        if "bound" in r and not isinstance(r["bound"], bool):
+            raise InputError(where, "bound", "must be true or false")
+        if "where" in r and not isinstance(r["where"], dict):
+            raise InputError(where, "where", "must be a table {column = value or [values]}")
+        out.append({"name": f"report{i + 1}", **r})
+    names = [r["name"] for r in out]
+    if len(set(names)) != len(names):
+        raise InputError(source, "report", "two [[report]] tables have the same name")
+    return tuple(out)
 
 
 def _parse_grid(where: str, g: dict, mode: str) -> Grid:
@@ -401,6 +450,39 @@ def _netem_value(v):
     return None if s.lower() in ("", "none") else s
 
 
+class _Describer:
+    """The in.* columns of an experiment (``describe = true``), each distinct input once:
+    ``rtt_s`` and ``delay_rate`` of the profile, ``op_speed_rad_s`` and ``op_freq_hz`` of
+    the operator over the second half, and ``env_load`` (r_ref's change per round trip over
+    (1 + H) A_inf, the second half; > 1: no controller keeps both envelopes);
+    :mod:`teleop_net.model.bound`."""
+
+    def __init__(self):
+        self.cache: dict = {}
+
+    def __call__(self, parsed, profile: str, scenario: str, duration: float, operator) -> tuple:
+        from .model import bound
+        from .model.profiles import profile_from_spec
+        from .sim import make_experiment, operator_reference_for
+        key = (profile, scenario, duration, operator)
+        if key not in self.cache:
+            prof = profile_from_spec(profile)
+            exp = make_experiment("proposed", prof, scenario, duration, 0, None, operator=operator)
+            n = int(round(duration / exp.dt))
+            q = np.array(operator_reference_for(exp, n))
+            t = np.arange(n) * exp.dt
+            rtt = prof.T1_at(t) + prof.T2_at(t)
+            d = {**bound.profile_descriptors(prof),
+                 **bound.operator_descriptors(exp.operator_spec, q, exp.dt, duration / 2)}
+            self.cache[key] = (d, q, rtt, exp.dt, {})
+        d, q, rtt, dt, loads = self.cache[key]
+        H, Ainf, delta = bound.envelope_params(parsed)
+        if (H, Ainf, delta) not in loads:
+            loads[(H, Ainf, delta)] = bound._round(bound.envelope_load(
+                q, dt, rtt, H, Ainf, delta, start=duration / 2))
+        return tuple({**d, "env_load": loads[(H, Ainf, delta)]}.items())
+
+
 def experiment_id(canonical: dict) -> str:
     """The stable hash of an experiment (16 hex digits) from its canonical parts."""
     return hashlib.sha256(json.dumps(canonical, sort_keys=True).encode()).hexdigest()[:16]
@@ -433,6 +515,7 @@ def _combos(spec: SweepSpec, grid: Grid, rng):
 def expand(spec: SweepSpec) -> list[Point]:
     """Every experiment of the spec, in spec order, without duplicates (by ``exp_id``)."""
     val = _Validator(spec.source)
+    desc = _Describer() if spec.describe else None
     rng = np.random.default_rng(spec.sample_seed)
     points, seen = [], set()
     for grid in spec.grids:
@@ -455,9 +538,11 @@ def expand(spec: SweepSpec) -> list[Point]:
             if eid in seen:
                 continue
             seen.add(eid)
+            inputs = () if desc is None else desc(parsed, str(base["profile"]),
+                                                      base["scenario"], dur, operator)
             points.append(Point(len(points), eid, grid.label, ctrl, parsed.name, applied,
                                 str(base["profile"]), base["scenario"], dur, seed, netem,
-                                operator))
+                                operator, inputs))
             if len(points) > 100 * MAX_WITHOUT_YES:
                 raise InputError(where, "sweep", f"more than {100 * MAX_WITHOUT_YES} experiments")
     return points

@@ -241,6 +241,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--y", default=None, help="report: axis along y")
     p.add_argument("--agg", default="mean", choices=["mean", "median", "min", "max"],
                    help="report: over the other swept axes")
+    p.add_argument("--where", action="append", default=None, metavar="COLUMN=VALUE",
+                   help="report: only these rows (repeatable; a column repeated: any of its values)")
+    p.add_argument("--by", action="append", default=None, metavar="COLUMN",
+                   help="report: one panel per value (at most two: panel rows, panel columns)")
+    p.add_argument("--bound", action="store_true",
+                   help="report: draw the envelope's (1+H)Ainf per round trip bound on maps over "
+                        "in.op_speed_rad_s and in.rtt_s (spec: describe = true)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sweep)
 

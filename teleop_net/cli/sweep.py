@@ -63,6 +63,7 @@ def _hms(s: float) -> str:
 
 def report(args) -> dict:
     """``teleop-net sweep report RESULTS``: figures and summary.md; what was written."""
-    from ..sweep_report import make_sweep_report
+    from ..sweep_report import make_sweep_report, parse_where
     return make_sweep_report(args.results, out_dir=args.out, metrics=args.metric,
-                             x=args.x, y=args.y, agg=args.agg)
+                             x=args.x, y=args.y, agg=args.agg, where=parse_where(args.where),
+                             by=args.by, bound=args.bound)
