@@ -42,6 +42,14 @@ absent, each scenario's default (sine for free, push for contact). The scenario'
 given or not, leaves the experiment's hash as it was before the axis existed; a file's
 hash is that of its samples.
 
+``describe = true`` adds input descriptors to every row (``in.rtt_s``, ``in.delay_rate``,
+``in.op_speed_rad_s``, ``in.op_freq_hz``, ``in.env_load``: :mod:`teleop_net.model.bound`,
+docs/metrics.md), computed here from the profile and the operator's q_ref, once per
+distinct input, so that a report can draw maps over operator speed and round trip whatever
+strings the axes were written in. ``[[report]]`` tables say what ``teleop-net sweep report``
+draws by default (:mod:`teleop_net.sweep_report`); they are checked against the results when
+the report runs. ``teleop_net/data/claims_sweep.toml`` uses both.
+
 Running (:func:`run_sweep`): experiments go to dask.distributed in batches, to a
 ``LocalCluster`` of worker processes (one thread each) or to an existing scheduler. Each
 finished batch is written at once as a part file under ``OUT/parts/`` (Parquet, or CSV

@@ -4,11 +4,25 @@ of its swept axes, and a markdown summary.
 The table is the one :mod:`teleop_net.sweep` writes (one row per experiment). A *swept
 axis* is a spec column with more than one value among the rows: ``label``, ``controller``
 (the spec without its swept parameters), ``profile``, ``scenario``, ``netem``,
-``duration_s``, ``seed`` and each ``ctrl.<param>``. A metric is any column, or the name of
+``operator``, ``duration_s``, ``seed`` and each ``ctrl.<param>``. A metric is any column, or the name of
 a per-joint metric (``e_ps_rms_rad_2nd_half``) for its worst joint (the largest of its
 ``.1``-``.3`` columns). Each cell aggregates (``--agg``, default the mean; NaN ignored) the
 rows with that (x, y) over the axes not plotted; the figure's title names them. Rows with
 an error are counted and listed in the summary, not plotted.
+
+``--where COLUMN=VALUE`` keeps only some rows (a spec of several ``[[grid]]`` s with different
+axes: ``--where label=...``); ``--by COLUMN`` (at most two) draws one panel per value, rows
+and columns of panels on one colour scale, and one table per value in the summary. The
+``in.*`` columns of a spec with ``describe = true`` (:mod:`teleop_net.model.bound`: operator
+speed, round trip, delay rate, envelope load) are axes too, chosen by name; an axis that
+takes one value per plotted cell (``operator`` on a map over ``in.op_speed_rad_s``) is not
+called averaged over. ``--bound`` draws the envelope's (1 + H) A_inf per round trip bound,
+v*(RTT) of :func:`teleop_net.model.bound.speed_bound` with each panel's H, A_inf, delta and
+operator sine frequency, on maps over ``in.op_speed_rad_s`` x ``in.rtt_s`` (on the heatmaps'
+tick positions: log-linear between ticks), and marks the summary's cells beyond it with a
+dagger. A spec's ``[[report]]`` tables (``name``, ``where``, ``x``, ``y``, ``by``,
+``metrics``, ``bound``, ``agg``) are what ``sweep report FOLDER`` draws when given none of
+those flags: each table's figures are named after it, its sections follow in one summary.
 """
 
 from __future__ import annotations
