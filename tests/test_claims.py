@@ -34,18 +34,21 @@ def _run(args, capsys):
 def test_claims_spec_loads_and_expands_to_the_stated_count():
     spec = sw.load_spec(SPEC)
     pts = sw.expand(spec)
-    assert "488 experiments" in SPEC.read_text()
-    assert len(pts) == 488
-    assert len({p.exp_id for p in pts}) == 488
+    assert "560 experiments" in SPEC.read_text()
+    assert len(pts) == 560
+    assert len({p.exp_id for p in pts}) == 560
     by = collections.Counter(p.label for p in pts)
     # 6 speeds x 5 round trips, 4 push speeds x 5, 20 rate profiles x (2 free operators +
-    # 1 contact), 2 profiles x (4 free + 2 contact operators); x 2 controllers x 2 units
-    assert by == {"speed_rtt": 30 * 4, "speed_rtt_contact": 20 * 4, "rate": 60 * 4, "paper": 12 * 4}
+    # 1 contact): x 2 controllers x 2 torque units; 2 profiles x (4 free + 2 contact
+    # operators) x (2 controllers x 2 observers + the side-PC ablation) x 2 torque units
+    assert by == {"speed_rtt": 30 * 4, "speed_rtt_contact": 20 * 4, "rate": 60 * 4,
+                  "paper": 12 * 5 * 2}
     assert {p.controller_name for p in pts} == {"proposed", "wave-tdpa"}
+    assert {dict(p.params).get("observer") for p in pts if p.label == "paper"} == {"exact", "paper"}
     assert {dict(p.params)["torque_unit"] for p in pts} == {1e-3, 1.0}
     assert {p.duration for p in pts} == {20.0}
     names = [r["name"] for r in spec.report]
-    assert len(names) == 6 and all(n.startswith("claims_") for n in names)
+    assert len(names) == 7 and all(n.startswith("claims_") for n in names)
     # the in.* columns are the inputs' own numbers: the sine's peak speed a w after its
     # ramp, the constant profiles' T1 + T2, the sine profiles' 2 pi f amp
     for p in pts:
@@ -173,24 +176,28 @@ def test_overlay_positions_and_cell_marks():
 
 # --------------------------------------------------------------------------- end to end
 
+def _toml(v) -> str:
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(a)} = {_toml(b)}" for a, b in v.items()) + "}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    return json.dumps(v)
+
+
 def _tiny_spec(tmp_path) -> Path:
     """The shipped spec, 1.5 s long, with the first two operators and profiles of each grid."""
     raw = tomllib.loads(SPEC.read_text())
     lines = ['name = "claims-tiny"', "duration = 1.5", "seed = 0", "describe = true",
-             'controller = ["proposed", "wave-tdpa"]', "[params]", "torque_unit = [0.001, 1.0]"]
+             f"controller = {_toml(raw['controller'])}", f"params = {_toml(raw['params'])}"]
     for g in raw["grid"]:
         lines.append("[[grid]]")
         for k, v in g.items():
-            vs = v if isinstance(v, list) else [v]
-            lines.append(f"{k} = {json.dumps(vs[:2] if k in ('operator', 'profile') else v)}")
+            if k in ("operator", "profile") and isinstance(v, list):
+                v = v[:2]
+            lines.append(f"{k} = {_toml(v)}")
     for r in raw["report"]:
         lines.append("[[report]]")
-        for k, v in r.items():
-            if isinstance(v, dict):
-                v = "{" + ", ".join(f"{a} = {json.dumps(b)}" for a, b in v.items()) + "}"
-            else:
-                v = json.dumps(v)
-            lines.append(f"{k} = {v}")
+        lines += [f"{k} = {_toml(v)}" for k, v in r.items()]
     p = tmp_path / "claims_tiny.toml"
     p.write_text("\n".join(lines) + "\n")
     return p
@@ -203,7 +210,7 @@ def test_a_tiny_claims_sweep_runs_end_to_end_with_its_reports(tmp_path, capsys):
                        "--json"], capsys)
     assert code == 0
     d = json.loads(o)
-    assert d["failed"] == 0 and d["experiments"] == 88
+    assert d["failed"] == 0 and d["experiments"] == len(sw.expand(sw.load_spec(spec))) > 100
     code, o, _ = _run(["sweep", "report", str(out), "--json"], capsys)
     assert code == 0
     d = json.loads(o)
