@@ -34,21 +34,22 @@ def _run(args, capsys):
 def test_claims_spec_loads_and_expands_to_the_stated_count():
     spec = sw.load_spec(SPEC)
     pts = sw.expand(spec)
-    assert "560 experiments" in SPEC.read_text()
-    assert len(pts) == 560
-    assert len({p.exp_id for p in pts}) == 560
+    assert "680 experiments" in SPEC.read_text()
+    assert len(pts) == 680
+    assert len({p.exp_id for p in pts}) == 680
     by = collections.Counter(p.label for p in pts)
     # 6 speeds x 5 round trips, 4 push speeds x 5, 20 rate profiles x (2 free operators +
     # 1 contact): x 2 controllers x 2 torque units; 2 profiles x (4 free + 2 contact
-    # operators) x (2 controllers x 2 observers + the side-PC ablation) x 2 torque units
+    # operators) x (2 controllers x 2 observers + the side-PC ablation) x 2 gravity
+    # policies x 2 torque units
     assert by == {"speed_rtt": 30 * 4, "speed_rtt_contact": 20 * 4, "rate": 60 * 4,
-                  "paper": 12 * 5 * 2}
+                  "paper": 12 * 5 * 2 * 2}
     assert {p.controller_name for p in pts} == {"proposed", "wave-tdpa"}
     assert {dict(p.params).get("observer") for p in pts if p.label == "paper"} == {"exact", "paper"}
     assert {dict(p.params)["torque_unit"] for p in pts} == {1e-3, 1.0}
     assert {p.duration for p in pts} == {20.0}
     names = [r["name"] for r in spec.report]
-    assert len(names) == 7 and all(n.startswith("claims_") for n in names)
+    assert len(names) == 8 and all(n.startswith("claims_") for n in names)
     # the in.* columns are the inputs' own numbers: the sine's peak speed a w after its
     # ramp, the constant profiles' T1 + T2, the sine profiles' 2 pi f amp
     for p in pts:
