@@ -37,7 +37,7 @@ from .limits import DT, check_duration, check_seed  # DT: the seed's 1 kHz contr
 from .model.metrics import compute_metrics, operator_reference
 from .model.metrics import load_kernels as load_metrics_kernels
 from .model.operators import OperatorSpec, default_operator, human_params, parse_operator
-from .observe.pages import mapped
+from .pages import mapped
 from .model.profiles import Profile, profile_arrays, profile_from_spec
 from .model.robots import make_plant_params
 
@@ -230,7 +230,7 @@ class SimResult:
 
 def _touched(shape) -> np.ndarray:
     """A float64 array for the kernel to write every element of, its pages already mapped
-    (:func:`teleop_net.observe.pages.mapped`; contents unspecified). Mapped lazily, the pages would
+    (:func:`teleop_net.pages.mapped`; contents unspecified). Mapped lazily, the pages would
     fault inside the loop (BENCHMARKS.md)."""
     return mapped(shape)
 
