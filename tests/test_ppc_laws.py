@@ -21,14 +21,14 @@ from hypothesis import given, settings, strategies as st
 
 import naive_control as nv
 from teleop_net import sim
-from teleop_net.controllers import make_controller_params, parse_controller, resolve_plant_dependent
+from teleop_net.model.controllers import make_controller_params, parse_controller, resolve_plant_dependent
 from teleop_net.errors import InputError
 from teleop_net.kernels import layout as L
 from teleop_net.kernels import operator as op
 from teleop_net.kernels import ppc
 from teleop_net.kernels.plant import PP_Q_MAX, PP_Q_MIN, PP_TAU_MAX, mass_matrix
 from teleop_net.kernels.side import make_side_state
-from teleop_net.robots import make_plant_params, min_joint_inertia
+from teleop_net.model.robots import make_plant_params, min_joint_inertia
 
 H, D, XC = 0.5, 4.0, 1e-3
 DT, UNIT = 1e-3, 1e-3

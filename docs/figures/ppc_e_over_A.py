@@ -7,7 +7,7 @@ Run from the repo root::
 
 One lockstep run (seed 0) of ``proposed,ppc=LAW`` for LAW in sampled, slope_limited and
 printed, each written to a temporary run folder and read back as ``teleop-net report``
-reads it, then drawn with :func:`teleop_net.report.figure_envelope_compare` (one row per
+reads it, then drawn with :func:`teleop_net.observe.report.figure_envelope_compare` (one row per
 law, master and slave; each joint's legend counts its ticks outside the envelope).
 """
 
@@ -29,8 +29,8 @@ def main(argv=None) -> Path:
     ap.add_argument("--out", default=str(Path(__file__).with_suffix(".png")))
     args = ap.parse_args(argv)
 
-    from teleop_net import report
-    from teleop_net.recording import read_run, write_run
+    from teleop_net.observe import report
+    from teleop_net.observe.recording import read_run, write_run
     from teleop_net.sim import make_experiment, run_experiment
 
     runs = []
