@@ -29,6 +29,17 @@ decided it, and ``sample`` (bin) the sample packet's bytes as the link forwards 
 layout; :func:`decode_ahead` checks it (any valid msgpack encoding of the same array is
 accepted).
 
+Probe packet (``teleop-net probe``, :mod:`teleop_net.runtime.probe`): a sample packet
+(the same 123 bytes, so the link plans, delays and forwards it like any sample) whose row
+holds ``PK_SEQ`` its sequence number, ``PK_TSEND`` its send instant [s, the sender's
+clock], and in the three wave columns (:data:`PR_ECHO_SEQ`, :data:`PR_ECHO_T1`,
+:data:`PR_ECHO_T2`) the echo of the newest probe packet the sender has received from the
+other end: that packet's seq (-1: none yet), its send instant t1 [s, the other end's clock]
+and its arrival t2 [s, this sender's clock] (NTP's symmetric mode: every packet is also the
+second half of a round trip). The other columns are 0. The slave end's report
+(:func:`encode_probe_report`) is a msgpack map ``{"v", "kind": "probe-report", "sent",
+"seq", "t_send", "t_recv"}`` with the three arrays as little-endian int64/float64 bytes.
+
 Telemetry and control messages are msgpack maps ``{"v": version, ...}`` with flat
 ``str -> float | int | bool | str | list[float]`` fields (telemetry also requires
 ``"role"`` (str) and ``"t"`` [s]; control requires ``"cmd"`` (str)).
@@ -48,7 +59,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from .kernels.layout import PK_SEQ, PK_TSEND, PK_WIDTH, ROLE_MASTER, ROLE_SLAVE
+from .kernels.layout import PK_SEQ, PK_TSEND, PK_WAVE, PK_WIDTH, ROLE_MASTER, ROLE_SLAVE
 
 SCHEMA_VERSION = 1
 
@@ -288,6 +299,71 @@ def corrupt_bytes(data: bytes, rng_u64: int) -> bytes:
         bit = int(rng_u64) % (len(b) * 8)
         b[bit // 8] ^= 1 << (bit % 8)
     return bytes(b)
+
+
+# ---- probe packets and report (teleop-net probe) -------------------------------------------
+
+PR_ECHO_SEQ = PK_WAVE        # seq of the newest packet received from the other end (-1: none)
+PR_ECHO_T1 = PK_WAVE + 1     # its send instant [s, the other end's clock]
+PR_ECHO_T2 = PK_WAVE + 2     # its arrival [s, this sender's clock]
+MAX_PROBE_REPORT_BYTES = 1 << 28
+_PROBE_KIND = "probe-report"
+
+
+def encode_probe(seq: int, t_send: float, echo_seq: int, echo_t1: float, echo_t2: float,
+                 role: int) -> bytes:
+    """A probe packet (a sample packet, see the module docstring) sent by ``role``."""
+    row = np.zeros(PK_WIDTH)
+    row[PK_SEQ], row[PK_TSEND] = seq, t_send
+    row[PR_ECHO_SEQ], row[PR_ECHO_T1], row[PR_ECHO_T2] = echo_seq, echo_t1, echo_t2
+    return encode_sample(row, role)
+
+
+def decode_probe(data: bytes) -> tuple[int, int, float, int, float, float]:
+    """``(role, seq, t_send, echo_seq, echo_t1, echo_t2)`` of a probe packet; raises
+    only :class:`DecodeError` (a sample packet's checks, then integral seqs)."""
+    row = np.empty(PK_WIDTH)
+    role = decode_sample(data, row)
+    seq, echo = row[PK_SEQ], row[PR_ECHO_SEQ]
+    if seq != int(seq) or echo != int(echo) or seq < 0 or echo < -1:
+        raise DecodeError("shape", "probe seq is not a non-negative integer")
+    return (role, int(seq), float(row[PK_TSEND]), int(echo), float(row[PR_ECHO_T1]),
+            float(row[PR_ECHO_T2]))
+
+
+def encode_probe_report(seq: np.ndarray, t_send: np.ndarray, t_recv: np.ndarray,
+                        sent: int) -> bytes:
+    """The slave end's arrivals: seq (int64), the master end's send stamp and this end's
+    arrival stamp [s] of each probe packet received, and how many it sent itself."""
+    n = len(seq)
+    if not (len(t_send) == len(t_recv) == n):
+        raise ValueError("seq, t_send and t_recv must have one length")
+    return msgpack.packb({"v": SCHEMA_VERSION, "kind": _PROBE_KIND, "sent": int(sent),
+                          "seq": np.asarray(seq, "<i8").tobytes(),
+                          "t_send": np.asarray(t_send, "<f8").tobytes(),
+                          "t_recv": np.asarray(t_recv, "<f8").tobytes()}, use_bin_type=True)
+
+
+def decode_probe_report(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """``(seq, t_send, t_recv, sent)`` of a report; raises only :class:`DecodeError`."""
+    obj = _unpack(_as_bytes(data, MAX_PROBE_REPORT_BYTES),
+                  dict(raw=False, strict_map_key=True, max_bin_len=MAX_PROBE_REPORT_BYTES,
+                       max_str_len=64, max_array_len=8, max_map_len=8, max_ext_len=0))
+    if not isinstance(obj, dict) or obj.get("kind") != _PROBE_KIND:
+        raise DecodeError("kind", "not a probe report")
+    if obj.get("v") != SCHEMA_VERSION or type(obj.get("v")) is not int:
+        raise DecodeError("version", repr(obj.get("v"))[:32])
+    sent = obj.get("sent")
+    arrs = [obj.get(k) for k in ("seq", "t_send", "t_recv")]
+    if not _is_int(sent) or sent < 0 or not all(isinstance(a, bytes) for a in arrs):
+        raise DecodeError("structure", "sent or an array missing")
+    if len({len(a) for a in arrs}) != 1 or len(arrs[0]) % 8:
+        raise DecodeError("shape", "arrays of different lengths")
+    seq = np.frombuffer(arrs[0], "<i8")
+    t_send, t_recv = (np.frombuffer(a, "<f8") for a in arrs[1:])
+    if not (np.isfinite(t_send).all() and np.isfinite(t_recv).all()):
+        raise DecodeError("nonfinite", "nan or inf in a stamp")
+    return seq, t_send, t_recv, sent
 
 
 # ---- telemetry and control maps -----------------------------------------------------------

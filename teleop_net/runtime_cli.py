@@ -288,6 +288,9 @@ def add_commands(sub, add_experiment_flags) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_link)
 
+    from .runtime.probe import add_command as add_probe
+    add_probe(sub)
+
     p = sub.add_parser("router", help="a zenoh router (Python session in router mode)")
     p.add_argument("--site", default=None)
     p.set_defaults(func=cmd_router)

@@ -15,6 +15,11 @@ Sessions come from a site config (:mod:`teleop_net.config`); everything here mov
     P/alive/<role>       liveliness token: present while the role's session lives
     P/status/<role>      queryable: the role's status (codec telemetry map)
     P/control            control maps (codec.encode_control): start, stop
+    P/probe/m2s          teleop-net probe: master end -> slave end, straight (codec.encode_probe)
+    P/probe/s2m          teleop-net probe: slave end -> master end
+    P/probe/control      teleop-net probe: start/stop of the slave end (codec.encode_control)
+    P/probe/result       teleop-net probe: queryable of the slave end, its arrivals
+                         (codec.encode_probe_report)
 
 Watch a run with any zenoh client: connect to the run's hub endpoint (``teleop-net run``
 prints it; ``runs/<id>/launcher.json`` holds it) and subscribe to ``<prefix>/<run>/**``
@@ -115,6 +120,22 @@ class Keys:
     @property
     def all(self) -> str:
         return f"{self.base}/**"
+
+    @property
+    def probe_m2s(self) -> str:
+        return f"{self.base}/probe/m2s"
+
+    @property
+    def probe_s2m(self) -> str:
+        return f"{self.base}/probe/s2m"
+
+    @property
+    def probe_control(self) -> str:
+        return f"{self.base}/probe/control"
+
+    @property
+    def probe_result(self) -> str:
+        return f"{self.base}/probe/result"
 
 
 class Publisher:

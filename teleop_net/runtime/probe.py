@@ -1,0 +1,601 @@
+"""``teleop-net probe``: capture a path's one-way delays into a delay profile.
+
+Two ends exchange stamped probe packets (:func:`teleop_net.codec.encode_probe`) at a stated
+rate (``--rate``, default 1000 Hz, the control rate) in each direction for ``--duration``
+seconds:
+
+* the **master end** (this command) stands where the master's traffic enters the path;
+* the **slave end** (``teleop-net probe --site F --respond``) where the slave is. On a site
+  whose slave endpoints are all loopback (one host) the command starts the slave end itself
+  as a child process; otherwise it waits (``--timeout``) for one started on the slave's host.
+
+The path (``--via``):
+
+* ``direct`` (default): the raw zenoh path between the two hosts. The master end opens its
+  session with the site's ``link`` role endpoints (the hub the slave connects to, which runs
+  on the master's host in ``sites/two_host_*``); packets go on ``P/probe/m2s`` and
+  ``P/probe/s2m``.
+* ``link``: through a running ``teleop-net link`` of the site (the master end is the site's
+  master, the slave end its slave): packets are sample packets on ``P/m2s/tx`` / ``P/s2m/tx``,
+  planned by the link from their send stamps, and received on ``P/m2s/rx`` / ``P/s2m/rx``,
+  the copies the link publishes when due (the delayed traffic any observer sees). The
+  probe sends the link its start message (the run's t = 0 is the probe's t = 0), so the
+  captured profile is on the link's time axis. Use a run id no run is using.
+
+Every packet stamps its send instant on its sender's clock and echoes the newest packet
+received from the other end (seq, its send stamp t1, its arrival t2), so each packet the
+master end receives (sent at t3, arriving at t4) closes a round trip (NTP symmetric mode).
+
+**Clock offset** (slave end's clock minus the master end's), the NTP estimator: per round
+trip ``theta = ((t2 - t1) + (t3 - t4)) / 2`` and ``delta = (t4 - t1) - (t3 - t2)`` (the
+round trip without the slave end's hold); in each window of ``--window`` seconds (1 s) the
+round trip of least ``delta`` is kept (min-RTT filter: the one least disturbed by queueing),
+and ``theta(t)`` is interpolated linearly between the windows (so a slow drift is followed).
+Its assumption: the *minimum* one-way delays of the two directions are equal. A path whose
+directions differ (an asymmetric route, or our link replaying T1 != T2) biases it by half the
+difference: ``theta = true offset + (d_m2s - d_s2m) / 2``.
+
+``--offset`` chooses what the one-way delays use: ``ntp`` the estimate (needed when the
+hosts' clocks are not synchronised; the one-way *sum* is exact, the *split* carries the
+bias above), ``zero`` none (the stamps are on one clock: one host, or hosts synchronised by
+PTP/chrony far better than the path's asymmetry), ``auto`` (default) ``zero`` when this
+command started the slave end itself (same host, same clock), else ``ntp``. The estimate
+is reported either way (``offset_ntp_ms``), so on one host it shows the path's asymmetry.
+
+One-way delays: ``m2s = t2 - t1 - theta``, ``s2m = t4 - t3 + theta``, each at its send
+instant on the master end's clock (t1, or t3 - theta). The **profile** (``-o out.csv``, the
+shipped format ``t_s,T1_s,T2_s``, :mod:`teleop_net.profiles`) is the median delay of each
+direction per bin of ``--resolution`` seconds (10 ms) of send time, at the bin's centre; a
+bin without samples in a direction (losses) is interpolated from its neighbours. The raw
+samples go to ``out.raw.csv`` (``--raw``): ``dir,seq,t_send_s,t_recv_s,offset_s,delay_s``
+with the stamps on their own clocks. What was captured includes everything on the path
+(transport legs, stacks, the receiving process's wake-up): replaying it through the link
+adds the local transport again (~0.5 ms on loopback).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import codec, transport
+from ..errors import InputError
+from ..kernels.layout import ROLE_MASTER, ROLE_SLAVE
+from ..profiles import make_profile, write_profile
+from ..rtloop import log, try_sched_fifo
+
+START_LEAD_S = 0.3          # the start message names an instant this far ahead
+FIRST_PACKET_S = 3.0        # after the start, the slave end's first packet must arrive by then
+MAX_DRAIN_S = 30.0          # longest wait for packets in flight after the last send [s]
+CHILD_START_S = 60.0        # a spawned slave end: Python, zenoh, imports on a loaded machine
+RESULT_TIMEOUT_S = 10.0
+VIAS = ("direct", "link")
+OFFSETS = ("auto", "zero", "ntp")
+LIMITS = {"--duration": (0.1, 3600.0), "--rate": (1.0, 10000.0),
+          "--resolution": (0.001, 10.0), "--window": (0.05, 600.0), "--timeout": (0.1, 3600.0)}
+
+
+@dataclass(frozen=True)
+class ProbeOptions:
+    duration_s: float = 10.0
+    rate_hz: float = 1000.0
+    resolution_s: float = 0.01
+    window_s: float = 1.0
+    via: str = "direct"
+    offset: str = "auto"
+    timeout_s: float = 10.0
+    spawn: bool = True              # start the slave end here when the site is one host
+    sched_fifo: bool = True
+    out: Path | None = None
+    raw: Path | None = None
+
+
+# ---- validation at the edge -------------------------------------------------------------
+
+def number(flag: str, text) -> float:
+    """``text`` as a float within :data:`LIMITS` of ``flag``; one line otherwise."""
+    lo, hi = LIMITS[flag]
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise InputError(flag, str(text), "is not a number") from None
+    if not lo <= v <= hi:   # (also nan)
+        raise InputError(flag, str(text), f"must be within {lo:g} .. {hi:g}")
+    return v
+
+
+def check_out_path(flag: str, text: str) -> Path:
+    """A file path we can write: not a directory, in an existing writable directory."""
+    p = Path(text)
+    if not text or p.is_dir():
+        raise InputError(flag, text or "(empty)", "is a directory, not a file to write")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(flag, text, f"no such directory {parent}")
+    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise InputError(flag, text, "not writable")
+    return p
+
+
+def raw_path_for(out: Path) -> Path:
+    """``out.csv`` -> ``out.raw.csv`` (the raw samples beside the profile)."""
+    return out.with_name((out.name[:-4] if out.name.endswith(".csv") else out.name) + ".raw.csv")
+
+
+def _loopback(ep: str) -> bool:
+    host = ep.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def one_host(site) -> bool:
+    """True when the slave's endpoints (listen and connect) are all loopback."""
+    _mode, listen, connect = site.role("slave")
+    eps = list(listen) + list(connect)
+    return bool(eps) and all(_loopback(e) for e in eps)
+
+
+# ---- one end's clock and arrivals -------------------------------------------------------
+
+class _Clock:
+    """Seconds since the capture's start instant ``t_start_wall`` (wall clock), read from
+    ``perf_counter_ns`` (monotonic, ns) anchored once, as the link's run clock is."""
+
+    def __init__(self, t_start_wall: float):
+        self.t0_ns = time.perf_counter_ns() + int((t_start_wall - time.time()) * 1e9)
+
+    def now(self) -> float:
+        return (time.perf_counter_ns() - self.t0_ns) * 1e-9
+
+
+class _Arrivals:
+    """Probe packets received by one end, stamped on arrival (zenoh's callback thread).
+
+    ``rows``: (seq, t_send, t_recv, echo_seq, echo_t1, echo_t2); ``last``: the echo this end
+    puts into its next packet (seq, t_send, t_recv of the newest arrival)."""
+
+    def __init__(self, expect_role: int):
+        self.expect_role = expect_role
+        self.clock: _Clock | None = None
+        self.rows: list = []
+        self.last = (-1, 0.0, 0.0)
+        self.bad = 0
+        self.lock = threading.Lock()
+
+    def __call__(self, data: bytes, _key: str) -> None:
+        clock = self.clock
+        if clock is None:
+            return
+        t = clock.now()
+        try:
+            role, seq, ts, eseq, e1, e2 = codec.decode_probe(data)
+        except codec.DecodeError:
+            self.bad += 1
+            return
+        if role != self.expect_role:
+            self.bad += 1
+            return
+        with self.lock:
+            self.rows.append((seq, ts, t, eseq, e1, e2))
+            if seq >= self.last[0]:
+                self.last = (seq, ts, t)
+
+    def array(self) -> np.ndarray:
+        with self.lock:
+            rows = list(self.rows)
+        return np.array(rows, dtype=np.float64).reshape(-1, 6)
+
+
+def _send(pub, clock: _Clock, arrivals: _Arrivals, role: int, rate_hz: float, duration_s: float,
+          stop: threading.Event | None = None) -> int:
+    """Send probe packets at ``rate_hz`` from t = 0 to ``duration_s`` (absolute deadlines);
+    returns how many were sent."""
+    n = int(round(duration_s * rate_hz))
+    period = 1.0 / rate_hz
+    for k in range(n):
+        due = k * period
+        wait = due - clock.now()
+        if wait > 0:
+            time.sleep(wait)
+        if stop is not None and stop.is_set():
+            return k
+        echo = arrivals.last
+        pub.put(codec.encode_probe(k, clock.now(), echo[0], echo[1], echo[2], role))
+    return n
+
+
+class _Alive:
+    def __init__(self):
+        self.keys: set = set()
+
+    def __call__(self, key: str, alive: bool) -> None:
+        (self.keys.add if alive else self.keys.discard)(key)
+
+
+def _keys_of(keys: transport.Keys, via: str) -> tuple[str, str, str, str]:
+    """(master send, slave receive, slave send, master receive) keys of the path."""
+    if via == "link":
+        return keys.m2s_tx, keys.m2s_rx, keys.s2m_tx, keys.s2m_rx
+    return keys.probe_m2s, keys.probe_m2s, keys.probe_s2m, keys.probe_s2m
+
+
+# ---- the slave end ----------------------------------------------------------------------
+
+def run_responder(site, timeout_s: float = 300.0, sched_fifo: bool = True) -> dict:
+    """The slave end: wait (``timeout_s``) for a master end's start, send probe packets back
+    at its rate and duration, answer its result query, exit on its stop."""
+    keys = transport.Keys.of(site)
+    arrivals = _Arrivals(ROLE_MASTER)
+    start, stop, msg = threading.Event(), threading.Event(), {}
+
+    def on_control(data: bytes, _key: str) -> None:
+        try:
+            m = codec.decode_control(data)
+        except codec.DecodeError:
+            return
+        if m.get("cmd") == "start" and not start.is_set():
+            msg.update(m)
+            start.set()
+        elif m.get("cmd") == "stop":
+            stop.set()
+
+    def report() -> bytes:
+        a = arrivals.array()
+        return codec.encode_probe_report(a[:, 0].astype(np.int64), a[:, 1], a[:, 2], sent[0])
+
+    sent = [0]
+    with transport.open_session(site, "slave") as sess:
+        for via in VIAS:   # the master end says which path at the start: listen on both
+            sess.callback_subscriber(_keys_of(keys, via)[1], arrivals)
+        sess.callback_subscriber(keys.probe_control, on_control)
+        sess.queryable(keys.probe_result, report)
+        pubs = {via: sess.publisher(_keys_of(keys, via)[2], realtime=True) for via in VIAS}
+        if sched_fifo and (warn := try_sched_fifo(site.realtime.priority)):
+            log("probe", f"warning: {warn}")
+        sys.setswitchinterval(2e-4)
+        sess.liveliness_token(keys.alive("probe-slave"))
+        log("probe", f"slave end ready on {keys.base}/probe (waiting {timeout_s:g} s for a start)")
+        if not start.wait(timeout_s):
+            raise InputError(site.source, "probe --respond",
+                             f"no master end started a capture on {keys.probe_control} within "
+                             f"{timeout_s:g} s")
+        via = msg.get("via") if msg.get("via") in VIAS else "direct"
+        rate, dur = float(msg.get("rate_hz", 1000.0)), float(msg.get("duration_s", 10.0))
+        clock = _Clock(float(msg["t_start_wall"]))
+        arrivals.clock = clock
+        sent[0] = _send(pubs[via], clock, arrivals, ROLE_SLAVE, rate, dur, stop)
+        stop.wait(dur + MAX_DRAIN_S + 2 * RESULT_TIMEOUT_S)
+        time.sleep(0.2)    # the reply to the result query leaves before the session closes
+    a = arrivals.array()
+    return {"role": "probe-slave", "via": via, "rate_hz": rate, "duration_s": dur,
+            "sent": int(sent[0]), "received": int(len(a)), "undecodable": int(arrivals.bad)}
+
+
+# ---- the master end ---------------------------------------------------------------------
+
+def _spawn_responder(site, timeout_s: float, sched_fifo: bool, tmpdir: Path) -> subprocess.Popen:
+    from ..config import site_to_toml
+    path = tmpdir / "probe-site.toml"
+    path.write_text(site_to_toml(site))
+    cmd = [sys.executable, "-m", "teleop_net.cli", "probe", "--site", str(path), "--respond",
+           "--timeout", str(max(timeout_s, CHILD_START_S) + 30)]
+    if not sched_fifo:
+        cmd.append("--no-fifo")
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+
+
+def _child_line(child: subprocess.Popen) -> str:
+    err = child.stderr.read().decode(errors="replace") if child.stderr else ""
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    return lines[-1] if lines else f"exit status {child.returncode}"
+
+
+def run_probe(site, opts: ProbeOptions) -> dict:
+    """The master end: capture for ``opts.duration_s``; write the profile and the raw
+    samples; return the summary (docs/metrics.md, ``teleop-net probe --json``)."""
+    keys = transport.Keys.of(site)
+    spawned = opts.spawn and one_host(site)
+    offset_mode = opts.offset if opts.offset != "auto" else ("zero" if spawned else "ntp")
+    send_key, _, _, recv_key = _keys_of(keys, opts.via)
+    arrivals = _Arrivals(ROLE_SLAVE)
+    alive = _Alive()
+    child = None
+    with tempfile.TemporaryDirectory(prefix="teleop-probe-") as tmp, \
+            transport.open_session(site, "link" if opts.via == "direct" else "master") as sess:
+        try:
+            sess.callback_subscriber(recv_key, arrivals)
+            pub = sess.publisher(send_key, realtime=True)
+            sess.watch_liveliness(keys.alive_all, alive, history=True)
+            if spawned:
+                child = _spawn_responder(site, opts.timeout_s, opts.sched_fifo, Path(tmp))
+            need = [keys.alive("probe-slave")] + ([keys.alive("link")] if opts.via == "link" else [])
+            wait_s = max(opts.timeout_s, CHILD_START_S) if spawned else opts.timeout_s
+            end = time.monotonic() + wait_s
+            while not all(k in alive.keys for k in need):
+                if child is not None and child.poll() is not None:
+                    raise InputError(site.source, "probe slave end", f"exited: {_child_line(child)}")
+                if time.monotonic() > end:
+                    missing = [k for k in need if k not in alive.keys]
+                    what = ("no link (start `teleop-net link --site F` first)" if
+                            keys.alive("link") in missing else
+                            "no slave end (start `teleop-net probe --site F --respond` on the "
+                            "slave's host)")
+                    raise InputError(site.source, "probe", f"timeout: {what}: no liveliness "
+                                     f"token {', '.join(missing)} within {wait_s:g} s")
+                time.sleep(0.01)
+            if opts.sched_fifo and (warn := try_sched_fifo(site.realtime.priority)):
+                log("probe", f"warning: {warn}")
+            sys.setswitchinterval(2e-4)
+            t_start_wall = time.time() + START_LEAD_S
+            start = {"cmd": "start", "t_start_wall": t_start_wall, "run": site.run_id,
+                     "via": opts.via, "rate_hz": opts.rate_hz, "duration_s": opts.duration_s}
+            clock = _Clock(t_start_wall)
+            arrivals.clock = clock
+            for _ in range(2):   # idempotent; a second copy in case the first met a fresh route
+                sess.put(keys.probe_control, codec.encode_control(start))
+                if opts.via == "link":
+                    sess.put(keys.control, codec.encode_control(
+                        {"cmd": "start", "t_start_wall": t_start_wall, "run": site.run_id}))
+            log("probe", f"capturing {opts.duration_s:g} s at {opts.rate_hz:g} Hz per direction "
+                         f"({opts.via}, run {keys.base})")
+            sent = _send_checked(pub, clock, arrivals, opts, FIRST_PACKET_S, site)
+            # packets in flight: wait for twice the longest round trip seen, at least 0.5 s
+            a = arrivals.array()
+            rtt = _rtts(a)
+            drain = min(MAX_DRAIN_S, 0.5 + 2.0 * (float(rtt.max()) if len(rtt) else 1.0))
+            time.sleep(max(0.0, opts.duration_s + drain - clock.now()))
+            replies = sess.get(keys.probe_result, timeout_s=RESULT_TIMEOUT_S)
+            sess.put(keys.probe_control, codec.encode_control({"cmd": "stop"}))
+            if not replies:
+                raise InputError(site.source, "probe", "timeout: the slave end did not answer "
+                                 f"the result query on {keys.probe_result} within "
+                                 f"{RESULT_TIMEOUT_S:g} s")
+            try:
+                report = codec.decode_probe_report(replies[0])
+            except codec.DecodeError as e:
+                raise InputError(site.source, "probe", f"bad report from the slave end: {e}") from None
+            mine = arrivals.array()
+        finally:
+            if child is not None:
+                try:
+                    child.wait(5.0)
+                except subprocess.TimeoutExpired:
+                    child.kill()
+                    child.wait()
+    return analyse(mine, report, sent, opts, offset_mode, spawned)
+
+
+def _send_checked(pub, clock, arrivals, opts: ProbeOptions, first_by: float, site) -> int:
+    """:func:`_send`, in chunks of 0.1 s; a slave end silent ``first_by`` s after the start
+    ends the capture with one line."""
+    sent, step = 0, 0.1
+    n_total = int(round(opts.duration_s * opts.rate_hz))
+    period = 1.0 / opts.rate_hz
+    while sent < n_total:
+        upto = min(n_total, sent + max(1, int(step * opts.rate_hz)))
+        for k in range(sent, upto):
+            wait = k * period - clock.now()
+            if wait > 0:
+                time.sleep(wait)
+            echo = arrivals.last
+            pub.put(codec.encode_probe(k, clock.now(), echo[0], echo[1], echo[2], ROLE_MASTER))
+        sent = upto
+        if not arrivals.rows and clock.now() > first_by:
+            raise InputError(site.source, "probe", f"timeout: no probe packet from the slave end "
+                             f"within {first_by:g} s of the start (via {opts.via})")
+    return sent
+
+
+def _rtts(a: np.ndarray) -> np.ndarray:
+    """Round trips [s] closed by the master end's arrivals ``a`` (rows of _Arrivals)."""
+    ok = a[:, 3] >= 0
+    t3, t4, t1, t2 = a[ok, 1], a[ok, 2], a[ok, 4], a[ok, 5]
+    return (t4 - t1) - (t3 - t2)
+
+
+# ---- analysis (pure) --------------------------------------------------------------------
+
+def ntp_windows(t1, t2, t3, t4, window_s: float):
+    """Min-RTT NTP estimate per window of ``t1``: ``(t_w, theta_w, delta_w)`` arrays, with
+    ``t_w`` the master-clock midpoint of the window's best round trip, ``theta`` the offset
+    (slave end's clock minus the master end's) and ``delta`` its round trip [s]."""
+    t1, t2, t3, t4 = (np.asarray(x, dtype=np.float64) for x in (t1, t2, t3, t4))
+    theta = ((t2 - t1) + (t3 - t4)) / 2.0
+    delta = (t4 - t1) - (t3 - t2)
+    if not len(t1):
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    w = np.floor(t1 / window_s).astype(np.int64)
+    order = np.lexsort((delta, w))         # by window, then by round trip
+    w_sorted = w[order]
+    first = order[np.flatnonzero(np.r_[True, w_sorted[1:] != w_sorted[:-1]])]
+    return (t1[first] + t4[first]) / 2.0, theta[first], delta[first]
+
+
+def bin_medians(t: np.ndarray, d: np.ndarray, duration_s: float, res: float):
+    """Median of ``d`` per bin ``[k res, (k+1) res)`` of ``t`` over ``[0, duration_s)``; bins
+    without a sample are interpolated from their neighbours (held beyond the ends).
+    Returns ``(bin centres, medians, number of bins that had samples)``."""
+    nb = max(1, int(np.ceil(duration_s / res - 1e-9)))
+    centres = (np.arange(nb) + 0.5) * res
+    k = np.floor(t / res).astype(np.int64)
+    ok = (k >= 0) & (k < nb) & np.isfinite(d)
+    k, d = k[ok], d[ok]
+    if not len(k):
+        return centres, np.full(nb, np.nan), 0
+    order = np.lexsort((d, k))
+    k, d = k[order], d[order]
+    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    ends = np.r_[starts[1:], len(k)]
+    have = k[starts]
+    mid_lo, mid_hi = starts + (ends - starts - 1) // 2, starts + (ends - starts) // 2
+    med = (d[mid_lo] + d[mid_hi]) / 2.0
+    return centres, np.interp(centres, centres[have], med), int(len(have))
+
+
+def _dir_stats(sent: int, recv_seq: np.ndarray, d: np.ndarray) -> dict:
+    uniq = len(np.unique(recv_seq))
+    out = {"sent": int(sent), "received": int(len(recv_seq)), "lost": int(max(0, sent - uniq)),
+           "duplicates": int(len(recv_seq) - uniq)}
+    if len(d):
+        ms = d * 1e3
+        out.update(delay_min_ms=float(ms.min()), delay_p50_ms=float(np.percentile(ms, 50)),
+                   delay_p99_ms=float(np.percentile(ms, 99)), delay_max_ms=float(ms.max()))
+    return out
+
+
+def analyse(mine: np.ndarray, report, sent: int, opts: ProbeOptions, offset_mode: str,
+            same_host: bool) -> dict:
+    """One-way delays, offset, profile and raw files from the two ends' stamps."""
+    r_seq, r_t1, r_t2, r_sent = report
+    ok = mine[:, 3] >= 0
+    t_w, th_w, de_w = ntp_windows(mine[ok, 4], mine[ok, 5], mine[ok, 1], mine[ok, 2],
+                                  opts.window_s)
+    if offset_mode == "ntp" and not len(t_w):
+        raise InputError("probe", "--offset ntp", "no round trip closed: no offset estimate")
+
+    def theta(t):
+        if offset_mode == "zero":
+            return np.zeros_like(np.asarray(t, dtype=np.float64))
+        return np.interp(t, t_w, th_w)
+
+    # m2s: sent at t1 (master clock), arrived at t2 (slave clock)
+    off_m = theta(r_t1)
+    d_m = r_t2 - r_t1 - off_m
+    # s2m: sent at t3 (slave clock), arrived at t4 (master clock); its master-clock send time
+    s_seq, t3, t4 = mine[:, 0].astype(np.int64), mine[:, 1], mine[:, 2]
+    off_s = theta(t4)
+    d_s = t4 - t3 + off_s
+    ts_s = t3 - off_s
+    centres, T1, n1 = bin_medians(r_t1, d_m, opts.duration_s, opts.resolution_s)
+    _, T2, n2 = bin_medians(ts_s, d_s, opts.duration_s, opts.resolution_s)
+    if not n1 or not n2:
+        raise InputError("probe", "samples", "no probe packet arrived "
+                         + ("master -> slave" if not n1 else "slave -> master"))
+    clipped = int((T1 < 0).sum() + (T2 < 0).sum())
+    T1, T2 = np.maximum(T1, 0.0), np.maximum(T2, 0.0)
+    out = opts.out
+    files = {}
+    if out is not None:
+        prof = make_profile(np.round(centres, 9), np.round(T1, 9), np.round(T2, 9),
+                            name=out.stem, source=str(out))
+        write_profile(prof, out)
+        files["out"] = str(out)
+        raw = opts.raw or raw_path_for(out)
+        _write_raw(raw, [("m2s", r_seq, r_t1, r_t2, off_m, d_m), ("s2m", s_seq, t3, t4, off_s, d_s)])
+        files["raw"] = str(raw)
+    rtt = de_w * 1e3
+    all_rtt = _rtts(mine) * 1e3
+    summary = {
+        "command": "probe", "via": opts.via, "duration_s": opts.duration_s,
+        "rate_hz": opts.rate_hz, "resolution_s": opts.resolution_s, "window_s": opts.window_s,
+        "same_host": bool(same_host), "offset_mode": offset_mode,
+        "offset_applied_ms": float(np.median(theta(t4)) * 1e3) if len(t4) else 0.0,
+        "offset_ntp_ms": float(np.median(th_w) * 1e3) if len(th_w) else None,
+        "offset_ntp_spread_ms": float(np.ptp(th_w) * 1e3) if len(th_w) else None,
+        "offset_ntp_drift_ppm": (float(np.polyfit(t_w, th_w, 1)[0] * 1e6)
+                                 if len(t_w) >= 2 else None),
+        "offset_windows": int(len(th_w)),
+        "rtt_min_ms": float(all_rtt.min()) if len(all_rtt) else None,
+        "rtt_p50_ms": float(np.percentile(all_rtt, 50)) if len(all_rtt) else None,
+        "rtt_window_min_p50_ms": float(np.median(rtt)) if len(rtt) else None,
+        "m2s": _dir_stats(sent, r_seq, d_m),
+        "s2m": _dir_stats(r_sent, s_seq, d_s),
+        "rows": int(len(centres)), "bins_with_samples": {"m2s": n1, "s2m": n2},
+        "negative_clipped": clipped,
+        **files,
+    }
+    return summary
+
+
+def _write_raw(path: Path, groups) -> None:
+    lines = ["dir,seq,t_send_s,t_recv_s,offset_s,delay_s"]
+    for name, seq, ts, tr, off, d in groups:
+        order = np.argsort(ts, kind="stable")
+        for i in order:
+            lines.append(f"{name},{int(seq[i])},{ts[i]:.9f},{tr[i]:.9f},{off[i]:.9f},{d[i]:.9f}")
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+# ---- command line -----------------------------------------------------------------------
+
+def add_command(sub) -> None:
+    p = sub.add_parser("probe", help="capture a path's one-way delays into a delay profile "
+                                     "(both ends; --respond: the slave end)")
+    p.add_argument("--site", default=None, help="site TOML (default: the embedded one-host site)")
+    p.add_argument("--run-id", default=None, help="key space <prefix>/<run-id>/probe (default: the site's)")
+    p.add_argument("--duration", default="10", help="seconds of probing (default 10)")
+    p.add_argument("-o", "--out", default=None, help="profile CSV to write (t_s,T1_s,T2_s)")
+    p.add_argument("--raw", default=None, help="raw samples CSV (default OUT with .raw.csv)")
+    p.add_argument("--rate", default="1000", help="probe packets per second per direction")
+    p.add_argument("--resolution", default="0.01", help="profile bin [s] (median per bin)")
+    p.add_argument("--window", default="1", help="min-RTT window of the offset estimate [s]")
+    p.add_argument("--via", default="direct", choices=VIAS,
+                   help="direct: the raw zenoh path; link: through the site's running link")
+    p.add_argument("--offset", default="auto", choices=OFFSETS,
+                   help="clock offset the one-way delays use (auto: zero on one host, else ntp)")
+    p.add_argument("--respond", action="store_true", help="be the slave end (on the slave's host)")
+    p.add_argument("--no-spawn", action="store_true",
+                   help="wait for a slave end started elsewhere even on a one-host site")
+    p.add_argument("--timeout", default=None,
+                   help="wait this long for the other end [s] (default 10; --respond: 300)")
+    p.add_argument("--no-fifo", action="store_true", help="do not try SCHED_FIFO")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_probe)
+
+
+def cmd_probe(args) -> int:
+    from .. import config
+    site = config.load_site(args.site) if args.site else config.default_site()
+    if args.run_id is not None:
+        site = config.with_overrides(site, run_id=args.run_id)
+    timeout = number("--timeout", args.timeout if args.timeout is not None
+                     else ("300" if args.respond else "10"))
+    fifo = site.realtime.sched_fifo and not args.no_fifo
+    if args.respond:
+        summary = run_responder(site, timeout, fifo)
+        log("probe", f"slave end done: sent {summary['sent']}, received {summary['received']}")
+        if args.json:
+            _print(summary)
+        return 0
+    if args.out is None:
+        raise InputError("-o", "(missing)", "give the profile CSV to write (-o out.csv)")
+    out = check_out_path("-o", args.out)
+    raw = check_out_path("--raw", args.raw) if args.raw else raw_path_for(out)
+    if args.raw is None:
+        check_out_path("-o", str(raw))
+    opts = ProbeOptions(duration_s=number("--duration", args.duration),
+                        rate_hz=number("--rate", args.rate),
+                        resolution_s=number("--resolution", args.resolution),
+                        window_s=number("--window", args.window), via=args.via,
+                        offset=args.offset, timeout_s=timeout, spawn=not args.no_spawn,
+                        sched_fifo=fifo, out=out, raw=raw)
+    if opts.resolution_s > opts.duration_s:
+        raise InputError("--resolution", args.resolution, "is longer than --duration")
+    s = run_probe(site, opts)
+    if args.json:
+        _print(s)
+    else:
+        print(f"probe ({s['via']}): m2s p50 {s['m2s'].get('delay_p50_ms', float('nan')):.3f} ms, "
+              f"s2m p50 {s['s2m'].get('delay_p50_ms', float('nan')):.3f} ms, offset "
+              f"{s['offset_mode']} (ntp estimate {s['offset_ntp_ms']:.3f} ms), lost "
+              f"{s['m2s']['lost']} / {s['s2m']['lost']} -> {s.get('out')}, {s.get('raw')}")
+    return 0
+
+
+def _print(obj) -> None:
+    from ..cli import _print_json
+    _print_json(obj)
