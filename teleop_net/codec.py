@@ -38,7 +38,8 @@ other end: that packet's seq (-1: none yet), its send instant t1 [s, the other e
 and its arrival t2 [s, this sender's clock] (NTP's symmetric mode: every packet is also the
 second half of a round trip). The other columns are 0. The slave end's report
 (:func:`encode_probe_report`) is a msgpack map ``{"v", "kind": "probe-report", "sent",
-"seq", "t_send", "t_recv"}`` with the three arrays as little-endian int64/float64 bytes.
+"extra", "seq", "t_send", "t_recv"}`` with the three arrays as little-endian int64/float64
+bytes and ``extra`` a map of scalars (the end's own send timing).
 
 Telemetry and control messages are msgpack maps ``{"v": version, ...}`` with flat
 ``str -> float | int | bool | str | list[float]`` fields (telemetry also requires
@@ -332,23 +333,26 @@ def decode_probe(data: bytes) -> tuple[int, int, float, int, float, float]:
 
 
 def encode_probe_report(seq: np.ndarray, t_send: np.ndarray, t_recv: np.ndarray,
-                        sent: int) -> bytes:
+                        sent: int, extra: dict | None = None) -> bytes:
     """The slave end's arrivals: seq (int64), the master end's send stamp and this end's
-    arrival stamp [s] of each probe packet received, and how many it sent itself."""
+    arrival stamp [s] of each probe packet received, how many it sent itself, and
+    ``extra`` scalars (its own timing: ``send_late_p99_ms``, ...)."""
     n = len(seq)
     if not (len(t_send) == len(t_recv) == n):
         raise ValueError("seq, t_send and t_recv must have one length")
+    extra = {str(k): v for k, v in (extra or {}).items() if type(v) in (bool, int, float)}
     return msgpack.packb({"v": SCHEMA_VERSION, "kind": _PROBE_KIND, "sent": int(sent),
+                          "extra": extra,
                           "seq": np.asarray(seq, "<i8").tobytes(),
                           "t_send": np.asarray(t_send, "<f8").tobytes(),
                           "t_recv": np.asarray(t_recv, "<f8").tobytes()}, use_bin_type=True)
 
 
-def decode_probe_report(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """``(seq, t_send, t_recv, sent)`` of a report; raises only :class:`DecodeError`."""
+def decode_probe_report(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, dict]:
+    """``(seq, t_send, t_recv, sent, extra)`` of a report; raises only :class:`DecodeError`."""
     obj = _unpack(_as_bytes(data, MAX_PROBE_REPORT_BYTES),
                   dict(raw=False, strict_map_key=True, max_bin_len=MAX_PROBE_REPORT_BYTES,
-                       max_str_len=64, max_array_len=8, max_map_len=8, max_ext_len=0))
+                       max_str_len=64, max_array_len=8, max_map_len=64, max_ext_len=0))
     if not isinstance(obj, dict) or obj.get("kind") != _PROBE_KIND:
         raise DecodeError("kind", "not a probe report")
     if obj.get("v") != SCHEMA_VERSION or type(obj.get("v")) is not int:
@@ -363,7 +367,11 @@ def decode_probe_report(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray
     t_send, t_recv = (np.frombuffer(a, "<f8") for a in arrs[1:])
     if not (np.isfinite(t_send).all() and np.isfinite(t_recv).all()):
         raise DecodeError("nonfinite", "nan or inf in a stamp")
-    return seq, t_send, t_recv, sent
+    extra = obj.get("extra", {})
+    if not isinstance(extra, dict) or len(extra) > 64 or not all(
+            isinstance(k, str) and type(v) in (bool, int, float) for k, v in extra.items()):
+        raise DecodeError("field", "extra is not a map of scalars")
+    return seq, t_send, t_recv, sent, extra
 
 
 # ---- telemetry and control maps -----------------------------------------------------------

@@ -20,7 +20,8 @@ The path (``--via``):
   planned by the link from their send stamps, and received on ``P/m2s/rx`` / ``P/s2m/rx``,
   the copies the link publishes when due (the delayed traffic any observer sees). The
   probe sends the link its start message (the run's t = 0 is the probe's t = 0), so the
-  captured profile is on the link's time axis. Use a run id no run is using.
+  captured profile is on the link's time axis, and its stop message at the end. Use a run
+  id no run is using.
 
 Every packet stamps its send instant on its sender's clock and echoes the newest packet
 received from the other end (seq, its send stamp t1, its arrival t2), so each packet the
@@ -148,6 +149,12 @@ def one_host(site) -> bool:
     return bool(eps) and all(_loopback(e) for e in eps)
 
 
+def _priority(site) -> int:
+    """SCHED_FIFO priority of a probe end: the link's (above the sides' loops), since the
+    arrival stamp is part of what is measured."""
+    return min(99, site.realtime.priority + 5)
+
+
 # ---- one end's clock and arrivals -------------------------------------------------------
 
 class _Clock:
@@ -199,22 +206,42 @@ class _Arrivals:
         return np.array(rows, dtype=np.float64).reshape(-1, 6)
 
 
-def _send(pub, clock: _Clock, arrivals: _Arrivals, role: int, rate_hz: float, duration_s: float,
-          stop: threading.Event | None = None) -> int:
-    """Send probe packets at ``rate_hz`` from t = 0 to ``duration_s`` (absolute deadlines);
-    returns how many were sent."""
-    n = int(round(duration_s * rate_hz))
-    period = 1.0 / rate_hz
-    for k in range(n):
-        due = k * period
-        wait = due - clock.now()
-        if wait > 0:
-            time.sleep(wait)
-        if stop is not None and stop.is_set():
-            return k
-        echo = arrivals.last
-        pub.put(codec.encode_probe(k, clock.now(), echo[0], echo[1], echo[2], role))
-    return n
+class _Sender:
+    """Sends probe packets at ``rate_hz`` over ``[0, duration_s)`` on absolute deadlines,
+    each with the newest echo of ``arrivals``, and keeps how late each send was (its own
+    host's scheduling, which the arrival stamps of this process share)."""
+
+    def __init__(self, pub, clock: _Clock, arrivals: _Arrivals, role: int, rate_hz: float,
+                 duration_s: float):
+        self.pub, self.clock, self.arrivals, self.role = pub, clock, arrivals, role
+        self.period = 1.0 / rate_hz
+        self.n = int(round(duration_s * rate_hz))
+        self.late = np.zeros(self.n)
+        self.sent = 0
+
+    def run(self, until: int | None = None, stop: threading.Event | None = None) -> None:
+        """Send packets ``sent .. until`` (all by default); ``stop`` ends early."""
+        clock, period, enc = self.clock, self.period, codec.encode_probe
+        for k in range(self.sent, self.n if until is None else min(until, self.n)):
+            wait = k * period - clock.now()
+            if wait > 0:
+                time.sleep(wait)
+            if stop is not None and stop.is_set():
+                return
+            echo = self.arrivals.last
+            t = clock.now()
+            self.pub.put(enc(k, t, echo[0], echo[1], echo[2], self.role))
+            self.late[k] = t - k * period
+            self.sent = k + 1
+
+    def stats(self) -> dict:
+        """``send_late_p50_ms``, ``send_late_p99_ms``, ``send_late_max_ms`` over the sends."""
+        ms = self.late[:self.sent] * 1e3
+        if not len(ms):
+            return {}
+        return {"send_late_p50_ms": float(np.percentile(ms, 50)),
+                "send_late_p99_ms": float(np.percentile(ms, 99)),
+                "send_late_max_ms": float(ms.max())}
 
 
 class _Alive:
@@ -254,17 +281,22 @@ def run_responder(site, timeout_s: float = 300.0, sched_fifo: bool = True) -> di
 
     def report() -> bytes:
         a = arrivals.array()
-        return codec.encode_probe_report(a[:, 0].astype(np.int64), a[:, 1], a[:, 2], sent[0])
+        snd = sender[0]
+        extra = {"sched_fifo": fifo[0], **(snd.stats() if snd else {})}
+        return codec.encode_probe_report(a[:, 0].astype(np.int64), a[:, 1], a[:, 2],
+                                         snd.sent if snd else 0, extra)
 
-    sent = [0]
+    sender, fifo = [None], [False]
     with transport.open_session(site, "slave") as sess:
         for via in VIAS:   # the master end says which path at the start: listen on both
             sess.callback_subscriber(_keys_of(keys, via)[1], arrivals)
         sess.callback_subscriber(keys.probe_control, on_control)
         sess.queryable(keys.probe_result, report)
         pubs = {via: sess.publisher(_keys_of(keys, via)[2], realtime=True) for via in VIAS}
-        if sched_fifo and (warn := try_sched_fifo(site.realtime.priority)):
+        warn = try_sched_fifo(_priority(site)) if sched_fifo else "SCHED_FIFO disabled"
+        if sched_fifo and warn:
             log("probe", f"warning: {warn}")
+        fifo[0] = warn is None
         sys.setswitchinterval(2e-4)
         sess.liveliness_token(keys.alive("probe-slave"))
         log("probe", f"slave end ready on {keys.base}/probe (waiting {timeout_s:g} s for a start)")
@@ -276,12 +308,13 @@ def run_responder(site, timeout_s: float = 300.0, sched_fifo: bool = True) -> di
         rate, dur = float(msg.get("rate_hz", 1000.0)), float(msg.get("duration_s", 10.0))
         clock = _Clock(float(msg["t_start_wall"]))
         arrivals.clock = clock
-        sent[0] = _send(pubs[via], clock, arrivals, ROLE_SLAVE, rate, dur, stop)
+        sender[0] = _Sender(pubs[via], clock, arrivals, ROLE_SLAVE, rate, dur)
+        sender[0].run(stop=stop)
         stop.wait(dur + MAX_DRAIN_S + 2 * RESULT_TIMEOUT_S)
         time.sleep(0.2)    # the reply to the result query leaves before the session closes
     a = arrivals.array()
     return {"role": "probe-slave", "via": via, "rate_hz": rate, "duration_s": dur,
-            "sent": int(sent[0]), "received": int(len(a)), "undecodable": int(arrivals.bad)}
+            "sent": int(sender[0].sent), **sender[0].stats(), "received": int(len(a)), "undecodable": int(arrivals.bad)}
 
 
 # ---- the master end ---------------------------------------------------------------------
@@ -337,7 +370,8 @@ def run_probe(site, opts: ProbeOptions) -> dict:
                     raise InputError(site.source, "probe", f"timeout: {what}: no liveliness "
                                      f"token {', '.join(missing)} within {wait_s:g} s")
                 time.sleep(0.01)
-            if opts.sched_fifo and (warn := try_sched_fifo(site.realtime.priority)):
+            warn = try_sched_fifo(_priority(site)) if opts.sched_fifo else "SCHED_FIFO disabled"
+            if opts.sched_fifo and warn:
                 log("probe", f"warning: {warn}")
             sys.setswitchinterval(2e-4)
             t_start_wall = time.time() + START_LEAD_S
@@ -352,7 +386,13 @@ def run_probe(site, opts: ProbeOptions) -> dict:
                         {"cmd": "start", "t_start_wall": t_start_wall, "run": site.run_id}))
             log("probe", f"capturing {opts.duration_s:g} s at {opts.rate_hz:g} Hz per direction "
                          f"({opts.via}, run {keys.base})")
-            sent = _send_checked(pub, clock, arrivals, opts, FIRST_PACKET_S, site)
+            sender = _Sender(pub, clock, arrivals, ROLE_MASTER, opts.rate_hz, opts.duration_s)
+            while sender.sent < sender.n:      # in steps of 0.1 s, checking the other end
+                sender.run(until=sender.sent + max(1, int(0.1 * opts.rate_hz)))
+                if not arrivals.rows and clock.now() > FIRST_PACKET_S:
+                    raise InputError(site.source, "probe", "timeout: no probe packet from the "
+                                     f"slave end within {FIRST_PACKET_S:g} s of the start "
+                                     f"(via {opts.via})")
             # packets in flight: wait for twice the longest round trip seen, at least 0.5 s
             a = arrivals.array()
             rtt = _rtts(a)
@@ -360,6 +400,8 @@ def run_probe(site, opts: ProbeOptions) -> dict:
             time.sleep(max(0.0, opts.duration_s + drain - clock.now()))
             replies = sess.get(keys.probe_result, timeout_s=RESULT_TIMEOUT_S)
             sess.put(keys.probe_control, codec.encode_control({"cmd": "stop"}))
+            if opts.via == "link":   # the run this probe started: the link ends it too
+                sess.put(keys.control, codec.encode_control({"cmd": "stop"}))
             if not replies:
                 raise InputError(site.source, "probe", "timeout: the slave end did not answer "
                                  f"the result query on {keys.probe_result} within "
@@ -376,28 +418,11 @@ def run_probe(site, opts: ProbeOptions) -> dict:
                 except subprocess.TimeoutExpired:
                     child.kill()
                     child.wait()
-    return analyse(mine, report, sent, opts, offset_mode, spawned)
-
-
-def _send_checked(pub, clock, arrivals, opts: ProbeOptions, first_by: float, site) -> int:
-    """:func:`_send`, in chunks of 0.1 s; a slave end silent ``first_by`` s after the start
-    ends the capture with one line."""
-    sent, step = 0, 0.1
-    n_total = int(round(opts.duration_s * opts.rate_hz))
-    period = 1.0 / opts.rate_hz
-    while sent < n_total:
-        upto = min(n_total, sent + max(1, int(step * opts.rate_hz)))
-        for k in range(sent, upto):
-            wait = k * period - clock.now()
-            if wait > 0:
-                time.sleep(wait)
-            echo = arrivals.last
-            pub.put(codec.encode_probe(k, clock.now(), echo[0], echo[1], echo[2], ROLE_MASTER))
-        sent = upto
-        if not arrivals.rows and clock.now() > first_by:
-            raise InputError(site.source, "probe", f"timeout: no probe packet from the slave end "
-                             f"within {first_by:g} s of the start (via {opts.via})")
-    return sent
+    ends = {"master": {"sched_fifo": warn is None, **sender.stats()},
+            "slave": {k: report[4].get(k) for k in ("sched_fifo", "send_late_p50_ms",
+                                                    "send_late_p99_ms", "send_late_max_ms")}}
+    return analyse(mine, report, sender.sent, opts, offset_mode, spawned, ends,
+                   site.realtime.max_delay_error_p99_ms)
 
 
 def _rtts(a: np.ndarray) -> np.ndarray:
@@ -457,10 +482,24 @@ def _dir_stats(sent: int, recv_seq: np.ndarray, d: np.ndarray) -> dict:
     return out
 
 
+def verdict(ends: dict, tol_ms: float) -> str | None:
+    """Why the capture is not faithful (None: it is): an end whose own sends ran more than
+    ``tol_ms`` late at p99 (the site's ``[realtime] max_delay_error_p99_ms``): its arrival
+    stamps, taken by the same process, carry that much of its host's scheduling."""
+    for name, e in ends.items():
+        p99 = e.get("send_late_p99_ms")
+        if p99 is None:
+            return f"the {name} end reported no send timing"
+        if p99 > tol_ms:
+            return (f"the {name} end's own sends ran late (p99 {p99:.3f} ms > {tol_ms:g} ms): "
+                    f"its host's scheduling is in the capture")
+    return None
+
+
 def analyse(mine: np.ndarray, report, sent: int, opts: ProbeOptions, offset_mode: str,
-            same_host: bool) -> dict:
+            same_host: bool, ends: dict | None = None, tol_ms: float = 1.0) -> dict:
     """One-way delays, offset, profile and raw files from the two ends' stamps."""
-    r_seq, r_t1, r_t2, r_sent = report
+    r_seq, r_t1, r_t2, r_sent = report[:4]
     ok = mine[:, 3] >= 0
     t_w, th_w, de_w = ntp_windows(mine[ok, 4], mine[ok, 5], mine[ok, 1], mine[ok, 2],
                                   opts.window_s)
@@ -518,6 +557,9 @@ def analyse(mine: np.ndarray, report, sent: int, opts: ProbeOptions, offset_mode
         "negative_clipped": clipped,
         **files,
     }
+    if ends is not None:
+        reason = verdict(ends, tol_ms)
+        summary.update(ends=ends, tolerance_ms=tol_ms, faithful=reason is None, reason=reason)
     return summary
 
 
@@ -593,6 +635,9 @@ def cmd_probe(args) -> int:
               f"s2m p50 {s['s2m'].get('delay_p50_ms', float('nan')):.3f} ms, offset "
               f"{s['offset_mode']} (ntp estimate {s['offset_ntp_ms']:.3f} ms), lost "
               f"{s['m2s']['lost']} / {s['s2m']['lost']} -> {s.get('out')}, {s.get('raw')}")
+    if not s["faithful"]:   # written all the same; as `teleop-net run`, exit 3 and say why
+        print(f"teleop-net probe: not faithful: {s['reason']}", file=sys.stderr)
+        return 3
     return 0
 
 
