@@ -5,9 +5,11 @@ asymmetric profile, which must come back within the runtime's 1 ms (slow)."""
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import subprocess
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -234,3 +236,57 @@ def test_probe_through_the_link_returns_its_profile(tmp_path):
         c = ls["counters"][d]
         assert c["sent"] == c["delivered"] == c["forwarded"] == 5000, c
         assert c["stamp_fallback"] == c["undecodable"] == c["lost"] == 0, c
+
+
+def _netem_delay(ns: str, dev: str, ms: float) -> bool:
+    """Kernel netem delay on ``dev`` in ``ns``; False when this kernel has no netem qdisc."""
+    r = subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root",
+                        "netem", "delay", f"{ms:g}ms"], capture_output=True, text=True)
+    return r.returncode == 0
+
+
+@pytest.mark.slow
+def test_probe_across_two_network_namespaces(tmp_path):
+    """Two hosts (namespaces 10.200.0.1 / 10.200.0.2 with the two_host sites, the slave end
+    started with --respond in the other namespace) joined by a veth pair. Where the kernel
+    has netem, the veth ends delay by 20 ms (master -> slave) and 5 ms (slave -> master):
+    one kernel clock, so ``--offset zero`` gives the true one-way delays, and the NTP
+    estimate (reported) is biased by half the asymmetry, +7.5 ms, as stated. Without netem
+    the path is symmetric: ``--offset auto`` is then the NTP estimate (two hosts), ~0."""
+    from proc_helpers import netns_teardown, netns_unavailable, two_host_netns
+    why = netns_unavailable() or (None if shutil.which("tc") else "needs tc (iproute2)")
+    if why:
+        pytest.skip(why)
+    tag = uuid.uuid4().hex[:4]
+    a, b, va, vb = f"tpa{tag}", f"tpb{tag}", f"pa{tag}", f"pb{tag}"
+    sites = Path(__file__).resolve().parent.parent / "sites"
+    run = ["--run-id", f"probe-ns-{tag}", "--timeout", "60"]
+    procs = []
+    try:
+        two_host_netns(a, b, va, vb)
+        netem = _netem_delay(a, va, 20) and _netem_delay(b, vb, 5)
+        want = (20.0, 5.0) if netem else (0.0, 0.0)
+        slave = subprocess.Popen(["ip", "netns", "exec", b, *TN, "probe", "--site",
+                                  str(sites / "two_host_slave.toml"), "--respond", *run],
+                                 cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        procs.append(slave)
+        out = tmp_path / "path.csv"
+        r = subprocess.run(["ip", "netns", "exec", a, *TN, "probe", "--site",
+                            str(sites / "two_host_master.toml"), "--duration", "3", "--rate", "500",
+                            "--offset", "zero" if netem else "auto", "-o", str(out), "--json", *run],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=180)
+        slave.wait(30)
+        assert r.returncode in (0, 3) and slave.returncode == 0, (r.stderr, slave.stderr.read())
+    finally:
+        netns_teardown(procs, a, b)
+    s = json.loads(r.stdout)
+    assert not s["same_host"] and s["offset_mode"] == ("zero" if netem else "ntp")
+    assert s["m2s"]["lost"] == s["s2m"]["lost"] == 0 and s["m2s"]["sent"] == 1500
+    p = load_profile(out)
+    print(f"netns (netem {netem}): m2s p50 {s['m2s']['delay_p50_ms']:.3f} ms, s2m p50 "
+          f"{s['s2m']['delay_p50_ms']:.3f} ms, ntp offset {s['offset_ntp_ms']:.3f} ms, "
+          f"bins T1 p50 {np.median(p.T1) * 1e3:.3f} T2 p50 {np.median(p.T2) * 1e3:.3f} ms")
+    for d, w, col in (("m2s", want[0], p.T1), ("s2m", want[1], p.T2)):
+        assert s[d]["delay_p50_ms"] < w + TOL_MS and s[d]["delay_min_ms"] >= w - 0.05, s[d]
+        assert abs(np.median(col) * 1e3 - w) < TOL_MS
+    assert abs(s["offset_ntp_ms"] - (want[0] - want[1]) / 2) < TOL_MS / 2, s["offset_ntp_ms"]
