@@ -115,6 +115,8 @@ def test_one_host_and_raw_path():
     (["-o", "no/such/dir/out.csv"], "no such directory"),
     (["-o", "."], "is a directory"),
     ([], "-o: (missing)"),
+    (["--site", str(Path(__file__).resolve().parent.parent / "sites" / "two_host_tls_master.toml"),
+      "-o", "OUT"], "[acl] enabled: the run's access-control policy allows no probe traffic"),
 ])
 def test_bad_input_is_one_line_exit_2(tmp_path, args, needle):
     args = [str(tmp_path / "out.csv") if a == "OUT" else a for a in args]

@@ -604,6 +604,9 @@ def cmd_probe(args) -> int:
     site = config.load_site(args.site) if args.site else config.default_site()
     if args.run_id is not None:
         site = config.with_overrides(site, run_id=args.run_id)
+    if site.acl.enabled:   # the generated policy (teleop_net.acl) allows the run's keys only
+        raise InputError(site.source, "[acl] enabled", "the run's access-control policy allows "
+                         "no probe traffic; probe with the site without [acl] (TLS may stay)")
     timeout = number("--timeout", args.timeout if args.timeout is not None
                      else ("300" if args.respond else "10"))
     fifo = site.realtime.sched_fifo and not args.no_fifo
