@@ -87,6 +87,8 @@ LIMITS = {"--duration": (0.1, 3600.0), "--rate": (1.0, 10000.0),
 
 @dataclass(frozen=True)
 class ProbeOptions:
+    """A capture, as the master end runs it (validated by :func:`cmd_probe`)."""
+
     duration_s: float = 10.0
     rate_hz: float = 1000.0
     resolution_s: float = 0.01
@@ -634,9 +636,11 @@ def cmd_probe(args) -> int:
     if args.json:
         _print(s)
     else:
+        ntp = s["offset_ntp_ms"]
         print(f"probe ({s['via']}): m2s p50 {s['m2s'].get('delay_p50_ms', float('nan')):.3f} ms, "
               f"s2m p50 {s['s2m'].get('delay_p50_ms', float('nan')):.3f} ms, offset "
-              f"{s['offset_mode']} (ntp estimate {s['offset_ntp_ms']:.3f} ms), lost "
+              f"{s['offset_mode']} (ntp estimate "
+              f"{'none' if ntp is None else f'{ntp:.3f} ms'}), lost "
               f"{s['m2s']['lost']} / {s['s2m']['lost']} -> {s.get('out')}, {s.get('raw')}")
     if not s["faithful"]:   # written all the same; as `teleop-net run`, exit 3 and say why
         print(f"teleop-net probe: not faithful: {s['reason']}", file=sys.stderr)
