@@ -191,7 +191,8 @@ class DecodeStream:
 def check_decode(blob: bytes, stream: DecodeStream | None = None) -> str:
     """One packet; also the other decoders and peek_seq (DecodeError only)."""
     out = (stream or DecodeStream()).feed(blob)
-    for fn in (codec.decode_telemetry, codec.decode_control, codec.peek_seq):
+    for fn in (codec.decode_telemetry, codec.decode_control, codec.peek_seq, codec.decode_probe,
+               codec.decode_probe_report):
         try:
             fn(blob)
         except DecodeError as e:

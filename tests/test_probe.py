@@ -86,8 +86,17 @@ def test_probe_packet_round_trip_and_rejection():
     assert extra == {}
     rep = codec.encode_probe_report(seq, a, b, 5, {"send_late_p99_ms": 0.5, "sched_fifo": True})
     assert codec.decode_probe_report(rep)[4] == {"send_late_p99_ms": 0.5, "sched_fifo": True}
-    with pytest.raises(codec.DecodeError):
-        codec.decode_probe_report(rep[:-3])
+    import msgpack
+    good = {"v": 1, "kind": "probe-report", "sent": 1, "extra": {}, "seq": bytes(8),
+            "t_send": bytes(8), "t_recv": bytes(8)}
+    for bad, reason in [(rep[:-3], "truncated"), (msgpack.packb([1, 2]), "kind"),
+                        ({**good, "seq": bytes(7)}, "shape"), ({**good, "sent": -1}, "structure"),
+                        ({**good, "t_recv": np.array([np.nan]).tobytes()}, "nonfinite"),
+                        ({**good, "extra": {"a": [1]}}, "field"), ({**good, "v": 2}, "version")]:
+        with pytest.raises(codec.DecodeError) as ei:
+            codec.decode_probe_report(bad if isinstance(bad, bytes) else msgpack.packb(bad))
+        assert ei.value.reason == reason, (bad, ei.value)
+    assert codec.decode_probe_report(msgpack.packb(good))[3] == 1
 
 
 def test_verdict_names_the_late_end():
