@@ -231,7 +231,7 @@ def test_probe_through_the_link_returns_its_profile(tmp_path):
     print(f"probe faithful {s['faithful']} ({s['reason']}); link release p99 "
           f"{ls['delay_error_p99_ms']:.3f} ms")
     for d in ("m2s", "s2m"):
-        # the typical bin within 1 ms of the profile, always (here p50 0.25-0.47 ms, also
+        # the typical bin within 1 ms of the profile, always (here p50 0.24-0.53 ms, also
         # on a starved machine); 9 bins in 10 when neither the probe's ends nor the link's
         # release ran late (p90 0.4-0.85 ms): a loaded 2-core machine's stalls of a few to
         # 100 ms (see the report) are in the path, and the capture shows them
