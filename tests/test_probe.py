@@ -121,6 +121,7 @@ def test_one_host_and_raw_path():
     (["--duration", "-1", "-o", "OUT"], "--duration: -1: must be within"),
     (["--duration", "nan", "-o", "OUT"], "--duration: nan: must be within"),
     (["--rate", "0", "-o", "OUT"], "--rate: 0: must be within"),
+    (["--rate", "2000", "--duration", "3600", "-o", "OUT"], "probe packets per direction"),
     (["-o", "no/such/dir/out.csv"], "no such directory"),
     (["-o", "."], "is a directory"),
     ([], "-o: (missing)"),
@@ -160,6 +161,8 @@ def test_direct_probe_on_one_host_finds_no_offset(tmp_path):
     assert r.returncode == (0 if s["faithful"] else 3), r.stderr
     assert not s["ends"]["master"]["sched_fifo"] and not s["ends"]["slave"]["sched_fifo"]
     assert s["same_host"] and s["offset_mode"] == "zero" and s["offset_applied_ms"] == 0.0
+    for e in s["ends"].values():
+        assert e["undecodable"] == e["overflow"] == 0, e
     assert abs(s["offset_ntp_ms"]) < 0.5, s
     for d in ("m2s", "s2m"):
         assert s[d]["sent"] == 1000 and s[d]["lost"] == 0, s[d]

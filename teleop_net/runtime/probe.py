@@ -81,6 +81,7 @@ CHILD_START_S = 60.0        # a spawned slave end: Python, zenoh, imports on a l
 RESULT_TIMEOUT_S = 10.0
 VIAS = ("direct", "link")
 OFFSETS = ("auto", "zero", "ntp")
+MAX_PACKETS = 3_600_000     # per direction (1 h at 1 kHz): the tables stay ~200 MB
 LIMITS = {"--duration": (0.1, 3600.0), "--rate": (1.0, 10000.0),
           "--resolution": (0.001, 10.0), "--window": (0.05, 600.0), "--timeout": (0.1, 3600.0)}
 
@@ -171,18 +172,28 @@ class _Clock:
 
 
 class _Arrivals:
-    """Probe packets received by one end, stamped on arrival (zenoh's callback thread).
+    """Probe packets received by one end, stamped on arrival (zenoh's callback thread),
+    into a table allocated at the start (:meth:`start`; arrivals beyond it are counted in
+    ``overflow``).
 
-    ``rows``: (seq, t_send, t_recv, echo_seq, echo_t1, echo_t2); ``last``: the echo this end
+    Rows: (seq, t_send, t_recv, echo_seq, echo_t1, echo_t2); ``last``: the echo this end
     puts into its next packet (seq, t_send, t_recv of the newest arrival)."""
 
     def __init__(self, expect_role: int):
         self.expect_role = expect_role
         self.clock: _Clock | None = None
-        self.rows: list = []
+        self.table = np.zeros((0, 6))
+        self.n = 0
         self.last = (-1, 0.0, 0.0)
         self.bad = 0
+        self.overflow = 0
         self.lock = threading.Lock()
+
+    def start(self, clock: _Clock, expected: int) -> None:
+        """Take arrivals from now on, on ``clock``; room for ``expected`` packets plus
+        duplicates (netem ``duplicate``) and slack."""
+        self.table = np.zeros((int(expected * 1.25) + 1024, 6))
+        self.clock = clock
 
     def __call__(self, data: bytes, _key: str) -> None:
         clock = self.clock
@@ -198,14 +209,17 @@ class _Arrivals:
             self.bad += 1
             return
         with self.lock:
-            self.rows.append((seq, ts, t, eseq, e1, e2))
+            if self.n < len(self.table):
+                self.table[self.n] = (seq, ts, t, eseq, e1, e2)
+                self.n += 1
+            else:
+                self.overflow += 1
             if seq >= self.last[0]:
                 self.last = (seq, ts, t)
 
     def array(self) -> np.ndarray:
         with self.lock:
-            rows = list(self.rows)
-        return np.array(rows, dtype=np.float64).reshape(-1, 6)
+            return self.table[:self.n].copy()
 
 
 class _Sender:
@@ -284,7 +298,8 @@ def run_responder(site, timeout_s: float = 300.0, sched_fifo: bool = True) -> di
     def report() -> bytes:
         a = arrivals.array()
         snd = sender[0]
-        extra = {"sched_fifo": fifo[0], **(snd.stats() if snd else {})}
+        extra = {"sched_fifo": fifo[0], "undecodable": arrivals.bad,
+                 "overflow": arrivals.overflow, **(snd.stats() if snd else {})}
         return codec.encode_probe_report(a[:, 0].astype(np.int64), a[:, 1], a[:, 2],
                                          snd.sent if snd else 0, extra)
 
@@ -309,7 +324,7 @@ def run_responder(site, timeout_s: float = 300.0, sched_fifo: bool = True) -> di
         via = msg.get("via") if msg.get("via") in VIAS else "direct"
         rate, dur = float(msg.get("rate_hz", 1000.0)), float(msg.get("duration_s", 10.0))
         clock = _Clock(float(msg["t_start_wall"]))
-        arrivals.clock = clock
+        arrivals.start(clock, int(round(rate * dur)))
         sender[0] = _Sender(pubs[via], clock, arrivals, ROLE_SLAVE, rate, dur)
         sender[0].run(stop=stop)
         stop.wait(dur + MAX_DRAIN_S + 2 * RESULT_TIMEOUT_S)
@@ -380,7 +395,7 @@ def run_probe(site, opts: ProbeOptions) -> dict:
             start = {"cmd": "start", "t_start_wall": t_start_wall, "run": site.run_id,
                      "via": opts.via, "rate_hz": opts.rate_hz, "duration_s": opts.duration_s}
             clock = _Clock(t_start_wall)
-            arrivals.clock = clock
+            arrivals.start(clock, int(round(opts.rate_hz * opts.duration_s)))
             for _ in range(2):   # idempotent; a second copy in case the first met a fresh route
                 sess.put(keys.probe_control, codec.encode_control(start))
                 if opts.via == "link":
@@ -391,7 +406,7 @@ def run_probe(site, opts: ProbeOptions) -> dict:
             sender = _Sender(pub, clock, arrivals, ROLE_MASTER, opts.rate_hz, opts.duration_s)
             while sender.sent < sender.n:      # in steps of 0.1 s, checking the other end
                 sender.run(until=sender.sent + max(1, int(0.1 * opts.rate_hz)))
-                if not arrivals.rows and clock.now() > FIRST_PACKET_S:
+                if not arrivals.n and clock.now() > FIRST_PACKET_S:
                     raise InputError(site.source, "probe", "timeout: no probe packet from the "
                                      f"slave end within {FIRST_PACKET_S:g} s of the start "
                                      f"(via {opts.via})")
@@ -420,9 +435,11 @@ def run_probe(site, opts: ProbeOptions) -> dict:
                 except subprocess.TimeoutExpired:
                     child.kill()
                     child.wait()
-    ends = {"master": {"sched_fifo": warn is None, **sender.stats()},
-            "slave": {k: report[4].get(k) for k in ("sched_fifo", "send_late_p50_ms",
-                                                    "send_late_p99_ms", "send_late_max_ms")}}
+    ends = {"master": {"sched_fifo": warn is None, "undecodable": arrivals.bad,
+                       "overflow": arrivals.overflow, **sender.stats()},
+            "slave": {k: report[4].get(k) for k in ("sched_fifo", "undecodable", "overflow",
+                                                    "send_late_p50_ms", "send_late_p99_ms",
+                                                    "send_late_max_ms")}}
     return analyse(mine, report, sender.sent, opts, offset_mode, spawned, ends,
                    site.realtime.max_delay_error_p99_ms)
 
@@ -632,6 +649,9 @@ def cmd_probe(args) -> int:
                         sched_fifo=fifo, out=out, raw=raw)
     if opts.resolution_s > opts.duration_s:
         raise InputError("--resolution", args.resolution, "is longer than --duration")
+    if opts.rate_hz * opts.duration_s > MAX_PACKETS:
+        raise InputError("--duration", args.duration, f"x --rate {args.rate} is more than "
+                         f"{MAX_PACKETS} probe packets per direction")
     s = run_probe(site, opts)
     if args.json:
         _print(s)
