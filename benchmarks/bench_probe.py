@@ -53,7 +53,7 @@ def probe(mode: str, seconds: float, rate: float, tmp: Path) -> dict:
     args = ["probe", "--site", str(site), "--duration", str(seconds), "--rate", str(rate),
             "-o", str(tmp / f"{mode}.csv"), "--json"]
     if mode == "link":
-        from teleop_net.profiles import profile_from_spec, write_profile
+        from teleop_net.model.profiles import profile_from_spec, write_profile
         prof = write_profile(profile_from_spec(PROFILE), tmp / "zero.csv")
         link = subprocess.Popen([*TN, "link", "--site", str(site), "--profile", str(prof),
                                  "--duration", str(seconds + 30), "--out", str(tmp / "link")],

@@ -281,7 +281,7 @@ def parse_spec(raw: dict, source: str = "sweep spec", overrides: dict | None = N
 
 
 def _parse_grid(where: str, g: dict, mode: str) -> Grid:
-    from .controllers import REGISTRY, parse_controller
+    from .model.controllers import REGISTRY, parse_controller
     label = g.get("label")
     if label is not None and not isinstance(label, str):
         raise InputError(where, "label", "must be a string")
@@ -331,7 +331,7 @@ def _fmt_value(v) -> str:
 def _controller_with(base: str, params: list, where: str):
     """The spec string ``base,k=v...`` with the applicable swept params, and the parsed
     spec (axis values override the base's)."""
-    from .controllers import REGISTRY, parse_controller
+    from .model.controllers import REGISTRY, parse_controller
     spec = parse_controller(base, where=where)
     table = REGISTRY[spec.name][1]
     applied = [(k, float(v) if _is_num(v) else v) for k, v in params if k in table]
@@ -352,7 +352,7 @@ class _Validator:
     def profile(self, s: str) -> str:
         key = ("profile", s)
         if key not in self.cache:
-            from .profiles import profile_from_spec
+            from .model.profiles import profile_from_spec
             try:
                 p = profile_from_spec(s)
             except InputError as e:
@@ -371,14 +371,14 @@ class _Validator:
             if s is None:
                 self.cache[key] = None
             else:
-                from .netem import parse_netem
+                from .model.netem import parse_netem
                 self.cache[key] = parse_netem(s, where=f"{self.where}: netem").describe()
         return self.cache[key]
 
     def controller(self, s: str, spec) -> list:
         key = ("controller", s)
         if key not in self.cache:
-            from .controllers import make_controller_params
+            from .model.controllers import make_controller_params
             from .kernels.layout import ROLE_MASTER, ROLE_SLAVE
             from .sim import DT
             for role in (ROLE_MASTER, ROLE_SLAVE):
@@ -469,7 +469,7 @@ _PROFILES: dict = {}
 def _profile(s: str):
     """Profiles by spec string, loaded once per worker process."""
     if s not in _PROFILES:
-        from .profiles import profile_from_spec
+        from .model.profiles import profile_from_spec
         _PROFILES[s] = profile_from_spec(s)
     return _PROFILES[s]
 
@@ -481,13 +481,13 @@ def run_point(point: Point, run_dir: str | None = None):
     try:
         netem = None
         if point.netem is not None:
-            from .netem import parse_netem
+            from .model.netem import parse_netem
             netem = parse_netem(point.netem)
         exp = make_experiment(point.controller, _profile(point.profile), point.scenario,
                               point.duration, point.seed, netem)
         res = run_experiment(exp)
         if run_dir:
-            from .recording import write_run
+            from .observe.recording import write_run
             config = {"controller": point.controller, "profile": point.profile,
                       "profile_source": exp.profile.source, "scenario": point.scenario,
                       "duration_s": exp.duration, "seed": point.seed, "dt_s": exp.dt,
@@ -733,7 +733,7 @@ def warm_worker() -> float:
     """Load or compile the lockstep simulator's kernels in this process; seconds."""
     import fcntl
     from . import jit
-    from .warm import STEPS
+    from .runtime.warm import STEPS
     t0 = time.perf_counter()
     step = dict(STEPS)["lockstep simulator"]
     lock = Path(jit.cache_dir()) / ".sweep-warm.lock"
@@ -986,63 +986,3 @@ def dry_run(points: list[Point], out_dir, *, workers: int | None = None,
     return {"experiments": len(points), "todo": len(todo), "skipped": len(points) - len(todo),
             "simulated_s": sim_s, "workers": slots, "timed_run": timed,
             "estimate_s": round(est, 2), "results": str(store.results_path)}
-
-
-# --------------------------------------------------------------------------- the CLI's calls
-
-def cli_run(args) -> dict:
-    """``teleop-net sweep SPEC.toml [flags]``: the summary (or the dry run) as a dict."""
-    import sys
-    if args.workers is not None and args.workers < 0:
-        raise InputError("--workers", str(args.workers), "must be >= 0")
-    if args.workers is not None and args.scheduler:
-        raise InputError("--workers", str(args.workers), "not with --scheduler (its workers run)")
-    if args.batch is not None and args.batch < 1:
-        raise InputError("--batch", str(args.batch), "must be >= 1")
-    spec = load_spec(args.target)
-    points = expand(spec)
-    check_size(len(points), args.yes, spec.source)
-    out = Path(args.out) if args.out else Path("sweeps") / spec.name
-    fmt = args.format
-    if fmt is None and not has_pyarrow():
-        print("teleop-net: pyarrow not installed: results as CSV", file=sys.stderr)
-    if args.dry_run:
-        d = dry_run(points, out, workers=args.workers, scheduler=args.scheduler, fmt=fmt,
-                    retry_failed=args.retry_failed)
-        if not args.json:
-            t = d["timed_run"]
-            print(f"{d['experiments']} experiments, {d['todo']} to run ({d['skipped']} already "
-                  f"in {d['results']}), {d['simulated_s']:g} simulated s on {d['workers']} "
-                  f"workers: about {_hms(d['estimate_s'])}"
-                  + (f" (one timed run: {t['controller']} {t['duration_s']:g} s in "
-                     f"{t['seconds']:.3f} s)" if t else ""))
-        return d
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "spec.toml").write_text(Path(args.target).read_text())
-    runs = out / "runs"
-    summary = run_sweep(points, out, workers=args.workers, scheduler=args.scheduler,
-                        batch=args.batch, fmt=fmt, retry_failed=args.retry_failed,
-                        run_dir_for=(lambda p: str(runs / p.exp_id)) if args.keep_runs else None,
-                        progress=not args.no_progress, spec_name=spec.name)
-    d = summary.as_dict()
-    (out / "sweep.json").write_text(json.dumps(d, indent=2) + "\n")
-    if not args.json:
-        print(f"{d['experiments']} experiments ({d['skipped']} already done, {d['ran']} run, "
-              f"{d['failed']} failed) in {d['seconds']:.1f} s -> {d['results']}")
-    return d
-
-
-def _hms(s: float) -> str:
-    s = float(s)
-    if s < 60:
-        return f"{s:.1f} s"
-    if s < 3600:
-        return f"{s / 60:.1f} min"
-    return f"{s / 3600:.2f} h"
-
-
-def cli_report(args) -> dict:
-    """``teleop-net sweep report RESULTS``: figures and summary.md; what was written."""
-    from .sweep_report import make_sweep_report
-    return make_sweep_report(args.results, out_dir=args.out, metrics=args.metric,
-                             x=args.x, y=args.y, agg=args.agg)

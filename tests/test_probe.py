@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from teleop_net import codec, config
-from teleop_net.profiles import load_profile, profile_from_spec, write_profile
+from teleop_net import config
+from teleop_net.model.profiles import load_profile, profile_from_spec, write_profile
+from teleop_net.net import codec
 from teleop_net.runtime.probe import bin_medians, ntp_windows, one_host, raw_path_for, verdict
 
 from proc_helpers import TN
