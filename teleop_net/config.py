@@ -347,11 +347,6 @@ def _parse_operator(s: str) -> None:
     parse_operator(s, where=repr(s))
 
 
-def _load_profile(s: str) -> None:
-    from .model.profiles import load_profile
-    load_profile(s)
-
-
 def _parse_netem(s: str) -> None:
     from .model.netem import parse_netem
     parse_netem(s, where="netem")
@@ -523,7 +518,7 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
             "enabled": v.bool_, "policy_file": lambda w2, y: v.path(w2, y, base)})),
         "experiment": lambda w, x: ExperimentConf(**_fields(v, w, x, {
             "controller": lambda w2, y: v.parsed(w2, y, _parse_controller),
-            "profile": lambda w2, y: v.parsed(w2, y, _load_profile),
+            "profile": lambda w2, y: v.parsed(w2, y, _profile_spec),
             "scenario": lambda w2, y: v.choice(w2, y, SCENARIOS),
             "duration_s": lambda w2, y: _duration(v, w2, y),
             "seed": lambda w2, y: v.int_(w2, y, 0, 2**63 - 1),

@@ -73,6 +73,13 @@ def test_minimal_defaults():
     assert site.experiment.duration_s == 20.0 and site.link.order == "fifo"
 
 
+def test_experiment_profile_takes_a_generator_spec():
+    """A site's (and so ``teleop-net link --profile``'s) profile is any profile spec, as the
+    README says: a generator spec, not only a shipped name or a CSV."""
+    site = parse_site('name = "x"\n[experiment]\nprofile = "constant,T1=0.05,T2=0.07"')
+    assert site.experiment.profile == "constant,T1=0.05,T2=0.07"
+
+
 def err(text, tmp_path, name="site.toml"):
     p = tmp_path / name
     p.write_text(text)
@@ -115,6 +122,7 @@ def err(text, tmp_path, name="site.toml"):
     ('name = "x"\n[experiment]\ncontroller = "proposed,n_sub=1e9"', "experiment.controller", "1..1000"),
     ('name = "x"\n[experiment]\nscenario = "moon"', "experiment.scenario", "not one of free, contact"),
     ('name = "x"\n[experiment]\nprofile = "no_such_profile"', "experiment.profile", "not a shipped"),
+    ('name = "x"\n[experiment]\nprofile = "constant,T1=-1"', "experiment.profile", "T1"),
     ('name = "x"\n[experiment]\nduration_s = 1e9', "experiment.duration_s", "at most"),
     ('name = "x"\n[experiment]\nduration_s = 1e-9', "experiment.duration_s", "one control period"),
     ('name = "x"\n[experiment]\nseed = 9223372036854775808', "experiment.seed", "outside"),

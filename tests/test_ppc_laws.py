@@ -222,8 +222,9 @@ SHIPPED = [("slow_varying", "free"), ("slow_varying", "contact"),
            ("sharp_varying", "free"), ("sharp_varying", "contact")]
 
 
-def _run(ctrl, prof, scen, duration=20.0):
-    return sim.run_experiment(sim.make_experiment(ctrl, prof, scen, duration, 0))
+def _run(ctrl, prof, scen, duration=20.0, operator=None):
+    return sim.run_experiment(sim.make_experiment(ctrl, prof, scen, duration, 0,
+                                                  operator=operator))
 
 
 def _viol(res):
@@ -244,18 +245,14 @@ def _round_trip_change(res):
     return float(np.abs(r[k[ok]] - r[k12[ok]]).max())
 
 
-@pytest.fixture
-def slow_operator(monkeypatch):
-    """An operator slow enough for the envelope: 0.1 rad at 0.05 Hz, contact approach and
-    withdrawal over 6 s (the shipped one moves 0.3-0.4 rad at 0.25-0.4 Hz and pushes in 1 s)."""
-    real = op.make_human_params
-    monkeypatch.setattr(sim, "make_human_params", lambda scen: real(
-        scen, amp=(0.1, 0.1, 0.1), freq=(0.05, 0.05, 0.05), t_move=6.0, t_on=8.0))
+# An operator slow enough for the envelope (the shipped one moves 0.3-0.4 rad at 0.25-0.4 Hz
+# and pushes in 1 s): 0.1 rad at 0.05 Hz, contact approach and withdrawal over 6 s.
+SLOW_OPERATOR = {"free": "sine,amp=0.1,freq=0.05", "contact": "push,t_move=6,t_on=8"}
 
 
 @pytest.mark.parametrize("prof,scen", SHIPPED)
-def test_sampled_keeps_the_envelope_when_the_operator_is_slow_enough(slow_operator, prof, scen):
-    res = _run("proposed", prof, scen)
+def test_sampled_keeps_the_envelope_when_the_operator_is_slow_enough(prof, scen):
+    res = _run("proposed", prof, scen, operator=SLOW_OPERATOR[scen])
     bound = (1 + H) * 0.2
     assert _round_trip_change(res) < bound            # the precondition, measured on the run
     assert _viol(res) == 0
