@@ -350,7 +350,9 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
                     cp[CP_LAMBDA], cp[CP_LEAK], cp[CP_THETA_MAX], dt)
         if law == PPC_SAMPLED:
             gcb = -beta * G_c if master else beta * G_c
-            n_viol += ppc_sampled_tick(e, rr, r, fz, gcb, t + dt, A, cp, cs, ppc)
+            # (its own count of e outside the envelope is not added: the exceedance
+            # block below counts every controller once)
+            ppc_sampled_tick(e, rr, r, fz, gcb, t + dt, A, cp, cs, ppc)
 
         # ---- control law before the side's own passivity controller -----------------------
         # master: tau_pre = beta(r_s(t-T2) - r_m) - beta G_cm r_m + ppc - f^   (59)
