@@ -504,11 +504,7 @@ def test_lockstep_matches_previous_implementation_over_a_short_horizon():
     }
     for scen, (xm, xs) in pinned.items():
         # pinned without gravity compensation (the default of commit b78d68b) and with the
-<<<<<<< ours
-        # slope-limited PPC law (the law of that commit)
-=======
         # slope-limited PPC law (the default before the sampled-data law)
->>>>>>> theirs
         res = sim.run_experiment(sim.make_experiment("proposed,grav_comp=0,ppc=slope_limited",
                                                      "slow_varying", scen, 1.0, 0))
         np.testing.assert_allclose(res.rec_m[999, R_Q:R_QD + 3], xm, rtol=0, atol=1e-14)

@@ -126,11 +126,7 @@ def cmd_paper(args) -> int:
                     pb.advance(task)
     if args.json:
         print_json({"rows": [{k: r[k] for k in ("experiment", "profile", "scenario", "controller",
-<<<<<<< ours
-                                                  "gravity", "headline", "metrics")} for r in rows]})
-=======
                                                  "gravity", "headline", "metrics")} for r in rows]})
->>>>>>> theirs
     elif args.markdown:
         print(md)
     else:
