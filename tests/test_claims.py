@@ -245,3 +245,54 @@ def test_a_tiny_claims_sweep_runs_end_to_end_with_its_reports(tmp_path, capsys):
     assert code == 0
     d = json.loads(o)
     assert d["x"] == "in.op_speed_rad_s" and len(d["figures"]) == 1 + 2  # heatmap + 2 lines
+
+
+# --------------------------------------------------------------------------- readings
+
+def _reading_rows(over=None):
+    """Rows of one reading (torque unit 1e-3, exact, grav 1) whose numbers meet every claim;
+    ``over``: (controller, profile, scenario) -> {metric: value} replacements."""
+    rows = []
+    for ctrl in ("proposed", "wave-tdpa"):
+        for prof in ("slow_varying", "sharp_varying"):
+            for sc, op in (("free", "sine"), ("contact", "push")):
+                r = {"label": "paper", "error": None, "controller": f"{ctrl},observer=exact",
+                     "controller_name": ctrl, "profile": prof, "scenario": sc, "operator": op,
+                     "ctrl.torque_unit": 1e-3, "ctrl.observer": "exact", "ctrl.grav_comp": 1.0,
+                     "saturation_frac_master": 0.0, "saturation_frac_slave": 0.0,
+                     "contact_force_ratio": (1.0 if ctrl == "proposed" else 0.5) if sc == "contact" else None}
+                for j in (1, 2, 3):
+                    r[f"e_ps_rms_rad_2nd_half.{j}"] = 0.05 if prof == "slow_varying" else 0.15
+                for k in ("cm", "cs", "m", "s"):
+                    r[f"active_frac_{k}"] = 0.02
+                r.update((over or {}).get((ctrl, prof, sc), {}))
+                rows.append(r)
+    return rows
+
+
+def test_readings_hold_exactly_where_the_numbers_meet_the_thresholds(tmp_path):
+    from teleop_net.observe import claims
+    (r,) = claims.readings(_reading_rows())
+    assert r["held"] == 5 and r["sound"]
+    cases = [
+        ({("proposed", "slow_varying", "contact"): {"e_ps_rms_rad_2nd_half.2": 0.1}}, 0),
+        ({("proposed", "sharp_varying", "free"): {"e_ps_rms_rad_2nd_half.3": 0.21}}, 1),
+        ({("proposed", "slow_varying", "free"): {"active_frac_cm": 0.11}}, 2),
+        ({("proposed", "sharp_varying", "free"): {"active_frac_cm": 0.9}}, None),  # sharp: not judged
+        ({("proposed", "sharp_varying", "contact"): {"contact_force_ratio": None}}, 3),
+        ({("proposed", "slow_varying", "contact"): {"contact_force_ratio": 0.79}}, 3),
+        ({("wave-tdpa", "sharp_varying", "contact"): {"contact_force_ratio": 0.7}}, 4),
+    ]
+    for over, failed in cases:
+        (r,) = claims.readings(_reading_rows(over))
+        assert r["claims"] == [i != failed for i in range(5)], (over, r["claims"])
+    (r,) = claims.readings(_reading_rows({("wave-tdpa", "slow_varying", "free"):
+                                          {"saturation_frac_slave": 0.06}}))
+    assert r["held"] == 5 and not r["sound"]
+    md = claims.readings_markdown(_reading_rows())
+    assert "1 hold all five claims without saturation" in md
+    f = tmp_path / "f.md"
+    f.write_text(f"a\n{claims.BEGIN}\nold\n{claims.END}\nb\n")
+    claims.update_file(f, "new")
+    assert f.read_text() == f"a\n{claims.BEGIN}\nnew\n{claims.END}\nb\n"
+    assert claims.main([str(tmp_path / "nope")]) == 2

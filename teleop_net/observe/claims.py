@@ -19,7 +19,10 @@ plus, as a condition of any reading, no actuator saturation worth the name (ever
 experiment's ``saturation_frac_*`` <= :data:`SAT`). The thresholds are this module's
 [choice]s, stated in the table's header; the seed gives only the words.
 
-``python -m teleop_net.observe.claims sweeps/claims`` prints the markdown table
+The proposed scheme without its side passivity controllers (``side_pc=0``) is an ablation,
+not a reading: :func:`ablation_markdown` sets it beside the full scheme.
+
+``python -m teleop_net.observe.claims sweeps/claims`` prints the markdown tables
 (``--update FILE`` rewrites the region between ``<!-- claims-readings:begin -->`` and
 ``<!-- claims-readings:end -->`` in FILE).
 """
@@ -50,6 +53,15 @@ def _worst(r, k):
 
 def _f(v, fmt="{:.3f}"):
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
+
+
+def _ratio(v, fmt="{:.2f}"):
+    """A force ratio for the tables: '-' without contact, '>100' where the operator's mean
+    torque over the contact ticks is about zero (the slave presses a round trip after the
+    operator let go)."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return ">100" if v > 100 else fmt.format(v)
 
 
 def _ok(b):
@@ -130,8 +142,8 @@ def readings_markdown(rows: list[dict], top: int | None = None) -> str:
             f"| {r['torque_unit']:g} | {r['observer']} | {_f(r['grav_comp'], '{:g}')} | {r['free_operator']} "
             f"| {r['contact_operator']} | {' / '.join(_f(v) for v in r['e_slow'])} "
             f"| {' / '.join(_f(v) for v in r['e_sharp'])} | {_f(r['act_slow'], '{:.2f}')} "
-            f"| {' / '.join(_f(v, '{:.2f}') for v in r['ratio_proposed'])} "
-            f"| {_f(r['ratio_wave_tdpa'], '{:.2f}')} | "
+            f"| {' / '.join(_ratio(v) for v in r['ratio_proposed'])} "
+            f"| {_ratio(r['ratio_wave_tdpa'])} | "
             + " | ".join(_ok(b) for b in r["claims"])
             + f" | {_ok(r['sound'])} | {r['held']} of 5 |")
     sound = [r for r in rd if r["sound"]]
@@ -144,6 +156,32 @@ def readings_markdown(rows: list[dict], top: int | None = None) -> str:
         n = sum(r["claims"][i] for r in sound)
         lines.append(f"{name} holds in {n} of the {len(sound)} readings without saturation "
                      f"({sum(r['claims'][i] for r in rd)} of all {len(rd)}).")
+    return "\n".join(lines)
+
+
+def ablation_markdown(rows: list[dict], torque_unit: float = 1e-3) -> str:
+    """The proposed scheme with and without its master/slave passivity controllers (the
+    ``side_pc=0`` rows), exact observers, side by side, at one torque unit."""
+    rows = [r for r in rows if r.get("label") == "paper" and r.get("error") is None
+            and r.get("controller_name") == "proposed" and r.get("ctrl.torque_unit") == torque_unit
+            and r.get("ctrl.observer") == "exact"]
+    on = {(r.get("ctrl.grav_comp"), r["profile"], r["scenario"], r["operator"]): r
+          for r in rows if "side_pc=0" not in r["controller"]}
+    off = {(r.get("ctrl.grav_comp"), r["profile"], r["scenario"], r["operator"]): r
+           for r in rows if "side_pc=0" in r["controller"]}
+    lines = [f"proposed (exact observers, torque_unit {torque_unit:g}) with its side PCs (49)-(54) "
+             "and without (`side_pc=0`): e_ps rms (second half, worst joint), the channel PCs' "
+             "activity max(cm, cs), the force ratio.", "",
+             "| grav_comp | profile | scenario | operator | e_ps with / without | PC_c act with / without "
+             "| force ratio with / without |", "|" + "---|" * 7]
+    for k in sorted(set(on) & set(off), key=str):
+        a, b = on[k], off[k]
+        cact = [max(x["active_frac_cm"], x["active_frac_cs"]) for x in (a, b)]
+        fr = [x.get("contact_force_ratio") for x in (a, b)]
+        lines.append(f"| {_f(k[0], '{:g}')} | {k[1]} | {k[2]} | {k[3]} "
+                     f"| {_f(_worst(a, 'e_ps_rms_rad_2nd_half'))} / {_f(_worst(b, 'e_ps_rms_rad_2nd_half'))} "
+                     f"| {_f(cact[0], '{:.2f}')} / {_f(cact[1], '{:.2f}')} "
+                     f"| {_ratio(fr[0])} / {_ratio(fr[1])} |")
     return "\n".join(lines)
 
 
@@ -166,7 +204,8 @@ def main(argv=None) -> int:
     ap.add_argument("--top", type=int, default=None, help="only the best N readings")
     a = ap.parse_args(argv)
     try:
-        md = readings_markdown(read_table(resolve_results(a.results)), a.top)
+        rows = read_table(resolve_results(a.results))
+        md = readings_markdown(rows, a.top) + "\n\n" + ablation_markdown(rows)
         if a.update:
             update_file(a.update, md)
         else:
