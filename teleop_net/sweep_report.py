@@ -478,8 +478,9 @@ def _heat_panel(ax, a, xs, ys, x, y, curves=None, vmin=None, vmax=None):
     import numpy as np
     im = ax.imshow(np.ma.masked_invalid(a), aspect="auto", origin="lower", cmap="viridis",
                    vmin=vmin, vmax=vmax)
-    ax.set_xticks(range(len(xs)), [_label(v) for v in xs], rotation=30 if len(xs) > 4 else 0,
-                  ha="right" if len(xs) > 4 else "center")
+    tilt = len(xs) > 4 or sum(len(_label(v)) for v in xs) > 6 * len(xs) + 4
+    ax.set_xticks(range(len(xs)), [_label(v) for v in xs], rotation=30 if tilt else 0,
+                  ha="right" if tilt else "center")
     ax.set_yticks(range(len(ys)), [_label(v) for v in ys])
     ax.set_xlabel(x)
     ax.set_ylabel(y)
