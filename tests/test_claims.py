@@ -296,3 +296,36 @@ def test_readings_hold_exactly_where_the_numbers_meet_the_thresholds(tmp_path):
     claims.update_file(f, "new")
     assert f.read_text() == f"a\n{claims.BEGIN}\nnew\n{claims.END}\nb\n"
     assert claims.main([str(tmp_path / "nope")]) == 2
+
+
+ROWS = Path(__file__).resolve().parents[1] / "docs" / "claims_paper_rows.csv"
+FINDINGS = Path(__file__).resolve().parents[1] / "docs" / "findings.md"
+
+
+def test_committed_claims_tables_are_the_committed_rows_and_those_are_the_codes():
+    """docs/findings.md's readings tables are made from docs/claims_paper_rows.csv (exactly),
+    and a sample of those rows is what the code gives now, to the digits the tables show
+    (regenerate: the commands in docs/findings.md, section 'Where the claims hold')."""
+    from teleop_net.observe import claims
+    rows = sw.read_table(ROWS)
+    text = FINDINGS.read_text()
+    region = text.split(claims.BEGIN, 1)[1].split(claims.END, 1)[0]
+    assert region.strip() == claims.tables_markdown(rows, claims.FINDINGS_TOP).strip()
+    pts = {p.exp_id: p for p in sw.expand(sw.load_spec(SPEC)) if p.label == "paper"}
+    assert {r["exp_id"] for r in rows} == set(pts)
+    sample = {}
+    for r in rows:   # one row per controller, scenario, torque unit and gravity policy
+        sample.setdefault((r["controller"].split(",")[0], r["scenario"], r["ctrl.torque_unit"],
+                           r["ctrl.grav_comp"]), r)
+    for r in sample.values():
+        m, err, _ = sw.run_point(pts[r["exp_id"]])
+        assert err is None
+        flat = sw.flatten_metrics(m)
+        for k in claims.USED:
+            if k.startswith(("e_ps", "active", "contact", "saturation")):
+                fmt = "{:.3f}" if k.startswith("e_ps") else "{:.2f}"
+                got, want = flat.get(k), r.get(k)
+                if want is None or (isinstance(want, float) and math.isnan(want)):
+                    assert got is None or math.isnan(got), (k, r["exp_id"])
+                else:
+                    assert fmt.format(got) == fmt.format(want), (k, r["exp_id"], got, want)

@@ -24,7 +24,9 @@ not a reading: :func:`ablation_markdown` sets it beside the full scheme.
 
 ``python -m teleop_net.observe.claims sweeps/claims`` prints the markdown tables
 (``--update FILE`` rewrites the region between ``<!-- claims-readings:begin -->`` and
-``<!-- claims-readings:end -->`` in FILE).
+``<!-- claims-readings:end -->`` in FILE; ``--top N`` the best N readings only; ``--rows
+CSV`` writes the rows the tables were made from, the columns they use, for a committed copy
+that ``tests/test_claims.py`` checks against the code).
 """
 
 from __future__ import annotations
@@ -41,8 +43,15 @@ IDLE = 0.10              # "nearly idle": at most this fraction of ticks active
 RATIO_ONE = (0.8, 1.25)  # "near 1"
 RATIO_HALF = (0.35, 0.65)  # "about 0.5"
 SAT = 0.05               # saturated joint-ticks, any experiment of the reading
+FINDINGS_TOP = 12        # readings docs/findings.md shows (--update without --top)
 E_SLOW, E_SHARP = 0.1, 0.2
 BEGIN, END = "<!-- claims-readings:begin -->", "<!-- claims-readings:end -->"
+#: the columns the tables read (``--rows`` keeps only these, for a committed copy)
+USED = ("exp_id", "label", "controller", "controller_name", "profile", "scenario", "operator",
+        "duration_s", "seed", "ctrl.torque_unit", "ctrl.observer", "ctrl.grav_comp", "error",
+        *(f"e_ps_rms_rad_2nd_half.{j}" for j in (1, 2, 3)),
+        "active_frac_cm", "active_frac_cs", "active_frac_m", "active_frac_s",
+        "contact_force_ratio", "saturation_frac_master", "saturation_frac_slave")
 
 
 def _worst(r, k):
@@ -195,17 +204,30 @@ def update_file(path, text: str) -> None:
     p.write_text(a + BEGIN + "\n" + text + "\n" + END + b)
 
 
+def tables_markdown(rows: list[dict], top: int | None = None) -> str:
+    """The readings table and the ablation table, as the findings quote them."""
+    return readings_markdown(rows, top) + "\n\n" + ablation_markdown(rows)
+
+
+def paper_rows(rows: list[dict]) -> list[dict]:
+    """The ``label = "paper"`` rows, only the :data:`USED` columns, in table order."""
+    return [{c: r.get(c) for c in USED} for r in rows if r.get("label") == "paper"]
+
+
 def main(argv=None) -> int:
-    from ..sweep import read_table
+    from ..sweep import read_table, write_table
     from ..sweep_report import resolve_results
     ap = argparse.ArgumentParser(prog="python -m teleop_net.observe.claims")
     ap.add_argument("results", help="a claims sweep's folder or results file")
     ap.add_argument("--update", help="rewrite the claims-readings region of this file")
     ap.add_argument("--top", type=int, default=None, help="only the best N readings")
+    ap.add_argument("--rows", help="also write the paper rows' used columns to this CSV")
     a = ap.parse_args(argv)
     try:
         rows = read_table(resolve_results(a.results))
-        md = readings_markdown(rows, a.top) + "\n\n" + ablation_markdown(rows)
+        md = tables_markdown(rows, a.top if a.top or not a.update else FINDINGS_TOP)
+        if a.rows:
+            write_table(paper_rows(rows), Path(a.rows), "csv")
         if a.update:
             update_file(a.update, md)
         else:
