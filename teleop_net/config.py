@@ -25,7 +25,10 @@ Schema (every table and field optional except ``name``; unknown ones are errors)
     [roles.<role>.auth] user, password        # per-role credentials (overrides [auth])
     [tls]         root_ca, cert, key (paths; cert/key may contain "{role}"),
                   mtls (bool, false), verify_name_on_connect (bool, true)
-    [auth]        user ("{role}" allowed), password, dictionary_file (path)
+    [auth]        user ("{role}" allowed), password or password_file (path, "{role}"
+                  allowed: the file holds that role's password), dictionary_file (path,
+                  required): every role has its own password (two roles sharing one are
+                  refused); the dictionary goes only to sessions that accept connections
     [acl]         enabled (bool, false), policy_file (path: JSON, JSON5 or TOML)
 
 Paths are relative to the site file's folder. Certificate, key and dictionary files are
@@ -66,6 +69,8 @@ _ENDPOINT_RE = re.compile(
     r"(?:[?#]\S*)?\Z")
 _CHUNK_RE = re.compile(r"[A-Za-z0-9_\-.]+\Z")
 _BARE_KEY_RE = re.compile(r"[A-Za-z0-9_\-]+\Z")
+_RUN_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._\-]{0,63}\Z")   # no '/', not '.' or '..'
+
 MAX_RAW_DEPTH = 32    # nesting of [zenoh.raw] tables/arrays (zenoh's own config is < 10 deep)
 
 
@@ -125,10 +130,14 @@ class TlsConf:
 @dataclass(frozen=True)
 class AuthConf:
     """Zenoh user/password authentication (``transport.auth.usrpwd``). ``user`` may
-    contain ``{role}``; ``dictionary_file`` (lines ``user:password``) lists who may connect."""
+    contain ``{role}``; each role's password is ``password`` (per role in ``[roles.<role>.auth]``)
+    or the contents of ``password_file`` (``{role}`` filled in, read when the session opens,
+    so a site file need not hold secrets); ``dictionary_file`` (lines ``user:password``, one
+    per role) lists who may connect to a session that accepts connections (router, peer)."""
 
     user: str | None = None
     password: str | None = None
+    password_file: str | None = None    # path ("{role}" allowed): the role's password, read on use
     dictionary_file: str | None = None
 
 
@@ -293,10 +302,10 @@ class _V:
         return v
 
     def run_id(self, what, v):
-        self.chunk(what, v)
-        if set(v) == {"."}:
-            self.fail(what, f"{v!r} is not a run name (the run folder would be the runs folder "
-                            "or its parent)")
+        self.str_(what, v)
+        if not _RUN_ID_RE.match(v):
+            self.fail(what, f"{v!r} is not a run name: 1-64 letters, digits, . _ - starting with "
+                            "a letter or digit (it names the run folder and a key chunk)")
         return v
 
     def parsed(self, what, v, parse):
@@ -458,13 +467,43 @@ def _check_security(v: _V, site: SiteConfig) -> None:
         if a is None and r.auth is not None:
             v.fail(f"roles.{role}.auth", "needs an [auth] table")
     if a is not None:
+        if a.password is not None and a.password_file is not None:
+            v.fail("auth.password_file", "give password or password_file, not both")
+        users: dict = {}
+        secrets: dict = {}      # (table, inline password or password file) -> roles
         for role in ROLES:
             user, pw = role_credentials(site, role)
-            if (user is None) != (pw is None):
-                r = getattr(site.roles, role).auth
+            pw_file = role_password_file(site, role)
+            r = getattr(site.roles, role).auth
+            has_pw = pw is not None or pw_file is not None
+            if (user is None) != (not has_pw):
                 tbl = f"roles.{role}.auth" if r is not None else "auth"
-                v.fail(f"{tbl}.{'password' if pw is None else 'user'}",
+                v.fail(f"{tbl}.{'password' if not has_pw else 'user'}",
                        f"missing for role {role} (user and password go together)")
+            if user is None:
+                continue
+            users.setdefault(user, []).append(role)
+            if pw is not None:
+                own = r is not None and r.password is not None
+                secrets.setdefault((f"roles.{role}.auth.password" if own else "auth.password",
+                                    "p", pw), []).append(role)
+            else:
+                secrets.setdefault(("auth.password_file", "f", pw_file), []).append(role)
+        for user, rs in users.items():
+            if len(rs) > 1:
+                v.fail("auth.user", f"{user!r} is the user of roles {', '.join(rs)}: every role "
+                                    "logs in as itself (user = \"{role}\")")
+        for (what, kind, _), rs in secrets.items():
+            if len(rs) > 1:
+                how = ("put {role} in the path" if kind == "f" else
+                       "give each role its own ([roles.<role>.auth] password, or "
+                       "password_file = \"DIR/{role}.pw\")")
+                v.fail(what, f"shared by roles {', '.join(rs)}: a login as one role must not "
+                             f"be able to act as another; {how}")
+        if a.dictionary_file is None:
+            v.fail("auth.dictionary_file", "missing: the file of user:password lines (one per "
+                                           "role) that a session accepting connections checks "
+                                           "logins against (without it zenoh refuses every login)")
     if site.acl.enabled:
         certs = t is not None and t.mtls
         users = a is not None and (a.user is not None
@@ -510,6 +549,7 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
             "mtls": v.bool_, "verify_name_on_connect": v.bool_})),
         "auth": lambda w, x: AuthConf(**_fields(v, w, x, {
             "user": v.str_, "password": lambda w2, y: v.str_(w2, y, empty=True),
+            "password_file": lambda w2, y: v.path(w2, y, base),
             "dictionary_file": lambda w2, y: v.path(w2, y, base)})),
         "acl": lambda w, x: AclConf(**_fields(v, w, x, {
             "enabled": v.bool_, "policy_file": lambda w2, y: v.path(w2, y, base)})),
@@ -603,13 +643,41 @@ def role_tls(site: SiteConfig, role: str) -> tuple[str | None, str | None]:
 
 
 def role_credentials(site: SiteConfig, role: str) -> tuple[str | None, str | None]:
-    """``role``'s effective ``(user, password)`` for usrpwd auth, or Nones."""
+    """``role``'s effective ``(user, password)`` for usrpwd auth, or Nones; the password
+    is the inline one (``None`` when it comes from :func:`role_password_file`)."""
     a = site.auth
     if a is None:
         return None, None
     r = getattr(site.roles, role).auth or RoleAuth()
     return (_fill(r.user if r.user is not None else a.user, role),
             r.password if r.password is not None else a.password)
+
+
+def role_password_file(site: SiteConfig, role: str) -> str | None:
+    """The file holding ``role``'s password (``[auth] password_file``, ``{role}`` filled
+    in), unless the role has its own inline password; else None."""
+    a = site.auth
+    if a is None or a.password_file is None:
+        return None
+    r = getattr(site.roles, role).auth or RoleAuth()
+    return None if r.password is not None else _fill(a.password_file, role)
+
+
+def _read_password(site: SiteConfig, path: str) -> str:
+    try:
+        with open(path, encoding="utf-8") as f:
+            pw = f.read().rstrip("\r\n")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(site.source, "auth.password_file", f"{path}: cannot read ({e})") from None
+    if not pw or "\n" in pw:
+        raise InputError(site.source, "auth.password_file", f"{path}: expected one line, the password")
+    return pw
+
+
+def accepts_connections(site: SiteConfig, role: str) -> bool:
+    """A session that others connect to (router or peer): it needs the usrpwd dictionary;
+    a client only logs in (and so holds no one's password but its own)."""
+    return site.role(role)[0] != "client"
 
 
 def check_files(site: SiteConfig, role: str) -> None:
@@ -632,7 +700,9 @@ def check_files(site: SiteConfig, role: str) -> None:
         need += [(f"roles.{role}.tls.cert" if rt.cert is not None else "tls.cert", cert),
                  (f"roles.{role}.tls.key" if rt.key is not None else "tls.key", key)]
     if site.auth is not None:
-        need.append(("auth.dictionary_file", site.auth.dictionary_file))
+        if accepts_connections(site, role):
+            need.append(("auth.dictionary_file", site.auth.dictionary_file))
+        need.append(("auth.password_file", role_password_file(site, role)))
     if site.acl.enabled:
         need.append(("acl.policy_file", site.acl.policy_file))
     for what, path in need:
@@ -665,8 +735,12 @@ def _security_dict(site: SiteConfig, role: str, mode: str) -> dict:
     a = site.auth
     if a is not None:
         user, pw = role_credentials(site, role)
+        pw_file = role_password_file(site, role)
+        if pw is None and pw_file is not None:
+            pw = _read_password(site, pw_file)
+        dictionary = a.dictionary_file if mode != "client" else None   # clients: own login only
         usrpwd = {k: val for k, val in (("user", user), ("password", pw),
-                                        ("dictionary_file", a.dictionary_file)) if val is not None}
+                                        ("dictionary_file", dictionary)) if val is not None}
         if usrpwd:
             out.setdefault("transport", {})["auth"] = {"usrpwd": usrpwd}
     if site.acl.enabled and (mode == "router" or (t is not None and t.mtls)):

@@ -11,7 +11,9 @@ Each role certificate has ``CN=<role>`` (the identity the generated ACL policy m
 ``teleop_net.net.acl``), the SANs given by ``--ip``/``--dns`` (checked by
 ``verify_name_on_connect``: peers connect to each other's IP locators, so give every host
 address), EKU serverAuth + clientAuth (a Zenoh peer is both TLS server and client) and is
-signed by the CA. Private keys are PKCS#8 PEM, mode 0600.
+signed by the CA. Private keys are PKCS#8 PEM, mode 0600, in a folder of mode 0700 (made
+so, or tightened to it if it exists: the keys are never readable by others, not even
+between openssl writing one and its chmod). ``certs/`` is in ``.gitignore``.
 The printed ``[tls]`` table is ready to paste into a site file.
 """
 
@@ -55,9 +57,18 @@ def _check_names(ips, dnss, roles) -> None:
             raise InputError("--role", r, "letters, digits, _ . - only (it becomes the CN)")
 
 
+def _private_dir(out: Path) -> None:
+    """``out`` exists with mode 0700 (a folder of private keys); one line if it cannot."""
+    try:
+        out.mkdir(parents=True, exist_ok=True, mode=0o700)
+        os.chmod(out, 0o700)
+    except OSError as e:
+        raise InputError("--out", str(out), f"cannot make a private folder ({e.strerror})") from None
+
+
 def make_ca(out: Path, *, days: int = 825, cn: str = "teleop-net test CA") -> tuple[Path, Path]:
     """A self-signed EC P-256 CA in ``out`` (``ca.crt``, ``ca.key``)."""
-    out.mkdir(parents=True, exist_ok=True)
+    _private_dir(out)
     crt, key = out / "ca.crt", out / "ca.key"
     _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
              "-nodes", "-keyout", str(key), "-out", str(crt), "-days", str(days),
@@ -100,6 +111,7 @@ def make_certs(out: str | Path, *, ips=("127.0.0.1",), dns=("localhost",), roles
     _check_names(ips, dns, roles)
     if days <= 0:
         raise InputError("--days", str(days), "must be > 0")
+    _private_dir(out)
     ca = (out / "ca.crt", out / "ca.key")
     if not (reuse_ca and ca[0].exists() and ca[1].exists()):
         ca = make_ca(out, days=days)

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import runs
+from . import credentials, runs
 from ..errors import InputError
 from .rtloop import log
 
@@ -140,10 +140,23 @@ def run_local(args) -> dict:
     run_id = args.run_id or new_run_id()
     site = config.load_site(args.site) if args.site else config.default_site()
     site = config.for_local_run(site, run_id)
+    # the default one-host topology gets per-run credentials (teleop_net.runtime.credentials):
+    # the launcher's session is the router every role logs in to, as itself
+    secrets_dir = credentials.make(run_id) if credentials.is_open_local(site) else None
+    try:
+        return _run_local(args, exp, run_id, site if secrets_dir is None
+                          else credentials.secure_local(site, secrets_dir),
+                          hub_role="dash" if secrets_dir is None else "router")
+    finally:
+        credentials.remove(secrets_dir)
+
+
+def _run_local(args, exp, run_id: str, site, hub_role: str) -> dict:
+    from .. import config
     run_dir = Path(args.runs_dir or site.record_dir) / run_id
     run_dir.mkdir(parents=True, exist_ok=True)
     site_path = run_dir / "site.toml"
-    site_path.write_text(config.site_to_toml(site))
+    site_path.write_text(config.site_to_toml(site))   # paths to the secrets, never one
     entry = runs.register(run_dir, site, site_path)   # `teleop-net dash` finds it from here
     log("run", runs.attach_hint(entry, Path(args.runs_dir or site.record_dir)))
     faults = parse_faults(getattr(args, "fault", None) or [],
@@ -176,7 +189,7 @@ def run_local(args) -> dict:
         summary = conduct(site, exp, run_dir, spawn=spawn, procs=procs,
                           dash=getattr(args, "dash", False), netem=args.netem,
                           faults=faults, respawn=respawn, attach=attach_info(entry),
-                          calibration=calibration)
+                          calibration=calibration, role=hub_role)
         ok = bool(summary.get("ok"))
         return summary
     finally:
@@ -255,14 +268,16 @@ def _inject(faults, procs, events: RunEvents, respawn, stop: threading.Event) ->
 def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = False,
             netem: str | None = None, alive_timeout_s: float = ALIVE_TIMEOUT_S,
             faults=(), respawn=None, attach: dict | None = None,
-            calibration: dict | None = None) -> dict:
+            calibration: dict | None = None, role: str = "dash") -> dict:
     """Wait for the roles' liveliness, start them together, watch, stop, merge.
 
     With ``procs`` (the launcher's children) the run ends when they have exited; without
     (roles started elsewhere: containers, other hosts) it ends when every role's
     liveliness token is gone after the start. The roles must write into ``run_dir``
     (shared folder) for the merged metrics. ``attach`` (how a client finds the run,
-    :func:`attach_info`) goes into the summary as is.
+    :func:`attach_info`) goes into the summary as is. ``role``: the identity of this
+    session (``dash``; ``router`` when the launcher is the run's hub, as in a secured
+    one-host run).
     """
     from ..net import codec, transport
 
@@ -279,7 +294,7 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
     def watch() -> None:
         while not watch_stop.wait(0.02):
             events.check_silence()
-    with transport.open_session(site, "dash") as sess:
+    with transport.open_session(site, role) as sess:
         sess.watch_liveliness(keys.alive_all, events.on_alive, history=True)
         sess.callback_subscriber(keys.telemetry_all, events.on_telemetry)
         ctl = sess.publisher(keys.control, realtime=True)

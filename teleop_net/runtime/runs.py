@@ -131,6 +131,8 @@ def endpoint_of(site) -> tuple[str | None, tuple[str, ...]]:
     first connect endpoint, else the hub's, i.e. the link's, first listen endpoint), and
     the link's listen endpoints."""
     _, listen, _ = site.role("link")
+    if not listen and site.role("router")[0] == "router":   # the hub is a router
+        listen = site.role("router")[1]
     _, _, connect = site.role("dash")
     ep = connect[0] if connect else (listen[0] if listen else None)
     return ep, tuple(listen)
