@@ -6,6 +6,10 @@ Run from the repo root::
 
     .venv/bin/python -m benchmarks.fuzz [--seconds 60] [--cases N] [--atheris-seconds 20]
                                          [--targets site_text,netem,...]
+    .venv/bin/python -m benchmarks.fuzz --targets passivity --seconds 600
+
+``passivity`` (asked for by name) explores the passivity property of ``tests/test_sim.py``
+(what each controller's design guarantees) on cases longer and freer than CI affords.
 
 ``--seconds`` is the total budget of the hypothesis targets (shared equally); ``--cases N``
 instead runs N cases per target. Each case is checked like the tests do (accepted, or
@@ -41,8 +45,32 @@ def _load_tests():
     return mod
 
 
+def _load_sim_tests():
+    sys.path.insert(0, str(ROOT / "tests"))
+    spec = importlib.util.spec_from_file_location("_sim_targets", ROOT / "tests" / "test_sim.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def passivity_target(F):
+    """The passivity property of ``tests/test_sim.py`` on longer, freer cases than the test
+    affords in CI: any controller, loss, order, scenario, 3-30 s, up to 60 knots."""
+    S = _load_sim_tests()
+    st = F.st
+    case = st.tuples(
+        st.sampled_from(S.PASSIVITY_CTRLS), st.sampled_from([0.0, 0.01, 0.05, 0.3, 0.6]),
+        st.sampled_from(["fifo", "reorder"]),
+        st.lists(st.tuples(st.floats(0.02, 2.0), st.floats(0.0, 2.0), st.floats(0.0, 2.0)),
+                 min_size=3, max_size=60),
+        st.sampled_from([3.0, 10.0, 20.0, 30.0]), st.sampled_from(["free", "contact"]),
+        st.integers(0, 2**31))
+    return case, lambda c: S.check_passivity(*c)
+
+
 def targets(F) -> dict:
-    """name -> (hypothesis strategy, checker), the tests' own."""
+    """name -> (hypothesis strategy, checker), the tests' own (``passivity`` is built on
+    demand: it loads the simulator)."""
     stream = F.DecodeStream(own_role=F.ROLE_SLAVE)
     return {
         "site_text": (F.site_text_st(), F.check_site_text),
@@ -278,7 +306,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", type=int, default=None, help="cases per target instead of a time")
     ap.add_argument("--atheris-seconds", type=float, default=20.0,
                     help="coverage-guided decoder run, if atheris is installed (0: skip)")
-    ap.add_argument("--targets", default="", help="comma-separated subset of the targets")
+    ap.add_argument("--targets", default="", help="comma-separated subset of the targets "
+                    "(also 'passivity': the long random exploration of tests/test_sim.py's "
+                    "passivity property; not in the default set)")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     F = _load_tests()
@@ -289,6 +319,8 @@ def main(argv=None) -> int:
     for n in names:
         if n == "decode_mutation":
             res = run_mutation_decode(F, per, a.cases)
+        elif n == "passivity":
+            res = run_hypothesis(F, n, *passivity_target(F), per, a.cases)
         else:
             res = run_hypothesis(F, n, *tg[n], per, a.cases)
         rows.append(res.as_dict())

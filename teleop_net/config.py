@@ -485,15 +485,15 @@ def _check_security(v: _V, site: SiteConfig) -> None:
             users.setdefault(user, []).append(role)
             if pw is not None:
                 own = r is not None and r.password is not None
-                secrets.setdefault((f"roles.{role}.auth.password" if own else "auth.password",
-                                    "p", pw), []).append(role)
+                secrets.setdefault(("p", pw), (f"roles.{role}.auth.password" if own
+                                               else "auth.password", []))[1].append(role)
             else:
-                secrets.setdefault(("auth.password_file", "f", pw_file), []).append(role)
+                secrets.setdefault(("f", pw_file), ("auth.password_file", []))[1].append(role)
         for user, rs in users.items():
             if len(rs) > 1:
                 v.fail("auth.user", f"{user!r} is the user of roles {', '.join(rs)}: every role "
                                     "logs in as itself (user = \"{role}\")")
-        for (what, kind, _), rs in secrets.items():
+        for (kind, _), (what, rs) in secrets.items():
             if len(rs) > 1:
                 how = ("put {role} in the path" if kind == "f" else
                        "give each role its own ([roles.<role>.auth] password, or "

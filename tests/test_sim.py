@@ -3,12 +3,13 @@
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from teleop_net.model import profiles
 from teleop_net.kernels import delayline as dlk
 from teleop_net.kernels.layout import (
-    PK_WIDTH, R_E, R_NRX, R_PCS, R_PSS, R_EC, R_ES, R_R, R_RR, R_RXSEQ, REC_WIDTH,
+    PK_WIDTH, R_E, R_GC, R_GS, R_NRX, R_PCS, R_PS, R_PSS, R_EC, R_ES, R_Q, R_R, R_RR,
+    R_RXSEQ, R_TAU, REC_WIDTH,
 )
 from teleop_net.sim import Experiment, make_experiment, run_experiment
 
@@ -53,28 +54,72 @@ def _random_profile(draw_knots, duration):
     return profiles.make_profile(t, T[:, 0], T[:, 1], name="hypothesis", source="test")
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# every controller x loss x order (5 x 3 x 2 = 30 combinations), 7 derandomized examples of
+# 1.5-6 s each (free or contact) plus one long explicit example per combination: 14 s of
+# contact, past the wall contact at t = 11.3 s where wave-tdpa's uncontrolled side power
+# goes negative (asserting P_side_star >= 0 for it fails there): 240 runs
+PASSIVITY_CTRLS = ("proposed", "proposed,observer=paper", "wave-tdpa", "pd-d", "wave")
+# a 24 s sawtooth of delays: rises slowly, falls at T' = -1.5 .. -4 (faster than real
+# time), 0.1 .. 1.9 s, the two directions out of phase; for the long example
+_LONG_KNOTS = [(0.5 if i % 3 else 0.2, 0.1 + 0.6 * (i % 4), 1.9 - 0.6 * (i % 4))
+               for i in range(60)]
+
+
+@pytest.mark.parametrize("order", ["fifo", "reorder"])
+@pytest.mark.parametrize("loss", [0.0, 0.05, 0.3])
+@pytest.mark.parametrize("ctrl", PASSIVITY_CTRLS)
+@settings(max_examples=7, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(
     knots=st.lists(st.tuples(st.floats(0.02, 0.6), st.floats(0.0, 2.0), st.floats(0.0, 2.0)),
-                   min_size=3, max_size=12),
-    loss=st.sampled_from([0.0, 0.05, 0.3]),
-    order=st.sampled_from(["fifo", "reorder"]),
-    ctrl=st.sampled_from(["proposed", "proposed,observer=paper", "wave-tdpa"]),
+                   min_size=3, max_size=16),
+    duration=st.sampled_from([1.5, 3.0, 6.0]),
+    scenario=st.sampled_from(["free", "contact"]),
     seed=st.integers(0, 1000),
 )
-def test_passivity_invariant_over_random_delay_profiles(knots, loss, order, ctrl, seed):
-    """After passivity control every observed power and cumulative energy is >= 0 at every
-    tick, whatever the delays do (including T' < -1: knots 20 ms apart, 2 s apart in
-    delay), with loss and with reordering."""
-    prof = _random_profile(np.array(knots), 3.0)
+@example(knots=_LONG_KNOTS, duration=14.0, scenario="contact", seed=7)
+def test_passivity_invariant_over_random_delay_profiles(ctrl, loss, order, knots, duration,
+                                                        scenario, seed):
+    """What each controller's design guarantees, at every tick, whatever the delays do
+    (T' < -1 included: knots 20 ms apart, 2 s apart in delay), with loss, 5 % duplicates
+    and reordering:
+
+    - ``proposed`` (exact observers) and ``proposed,observer=paper``: channel and side
+      passivity controllers; the observed powers after control, ``P_chan_star`` and
+      ``P_side_star``, and the cumulative energies ``E_chan``, ``E_side`` are >= 0 (the
+      paper's observers may misjudge the true channel power, but the controllers make
+      what they observe non-negative).
+    - ``wave-tdpa``: channel passivity controllers only: ``P_chan_star`` and ``E_chan``
+      >= 0 (the channel never creates energy as its observer sees it); no side observer
+      acts (``P_side_star`` = ``P_side``, ``G_side`` = 0), and its sign is not claimed: on
+      the master it goes negative at the wall contact (t = 11.3 s of the contact scenario).
+    - ``pd-d``, ``wave``: no passivity controller: no gain ever acts (``G_chan`` = ``G_side``
+      = 0); the state and torques stay finite (torque saturation, damping).
+    """
+    check_passivity(ctrl, loss, order, knots, duration, scenario, seed)
+
+
+def check_passivity(ctrl, loss, order, knots, duration, scenario, seed) -> str:
+    """The property of :func:`test_passivity_invariant_over_random_delay_profiles` for one
+    case (also ``benchmarks/fuzz.py``'s long ``passivity`` target); "accepted" or raises."""
+    prof = _random_profile(np.array(knots), duration)
     nm = dlk.make_netem_params(loss=loss, order=order, dup=0.05)
-    res = run_experiment(_exp(ctrl, prof, duration=2.5, seed=seed, netem=nm))
+    res = run_experiment(_exp(ctrl, prof, scenario, duration=duration, seed=seed, netem=nm))
+    name = ctrl.split(",")[0]
+    nonneg = {"proposed": (R_PCS, R_PSS, R_EC, R_ES), "wave-tdpa": (R_PCS, R_EC)}.get(name, ())
     for rec in (res.rec_m, res.rec_s):
-        for col in (R_PCS, R_PSS, R_EC, R_ES):
+        assert len(rec) == round(duration / 1e-3)
+        assert np.all(np.isfinite(rec[:, R_Q:R_Q + 3])) and np.all(np.isfinite(rec[:, R_TAU:R_TAU + 3]))
+        for col in nonneg:
             x = rec[:, col]
             assert np.all(np.isfinite(x))
             tol = 1e-9 * (1.0 + np.max(np.abs(x)))
-            assert x.min() >= -tol, (col, x.min())
+            assert x.min() >= -tol, (col, x.min(), int(np.argmin(x)))
+        if name != "proposed":
+            assert np.all(rec[:, R_GS] == 0.0) and np.array_equal(rec[:, R_PSS], rec[:, R_PS])
+        if name in ("pd-d", "wave"):
+            assert np.all(rec[:, R_GC] == 0.0)
+    return "accepted"
 
 
 def test_profile_with_fast_falling_delay_is_exercised():

@@ -202,7 +202,7 @@ def _run_local(args, exp, run_id: str, site, hub_role: str) -> dict:
 def attach_info(entry) -> dict:
     """The summary's ``attach`` field: where a Zenoh client finds the run."""
     return {"endpoint": entry.endpoint, "key_base": entry.key_base,
-            "registry": entry.path, "site": entry.site}
+            "registry": entry.path, "site": entry.site, "login": entry.login}
 
 
 FAULT_RE = re.compile(r"^(stop|kill|restart):(master|slave|link)@([0-9.]+)(?::([0-9.]+))?$")

@@ -15,7 +15,9 @@ roles use; null for the embedded default site), ``run_dir``, ``pid`` and ``pid_s
 (the launcher's process and its start time in clock ticks since boot, from
 ``/proc/<pid>/stat``, so a reused pid is not taken for the launcher), ``started_at`` and
 ``ended_at`` (Unix time, ``ended_at`` null while running), ``ok``, ``by`` (``run`` or
-``conduct``). A run is *live* while its entry has no ``ended_at`` and its launcher process
+``conduct``), ``login`` (``{"user": "dash", "password_file": PATH}``: how a client logs in to
+a run with per-run credentials, a path to a 0600 file, never the password; null for a
+site without ``[auth]`` password files). A run is *live* while its entry has no ``ended_at`` and its launcher process
 exists. A launcher killed by SIGKILL leaves an entry without ``ended_at``: its dead pid
 marks it stale.
 
@@ -53,6 +55,7 @@ class RunEntry:
     ended_at: float | None = None
     ok: bool | None = None
     by: str = "run"
+    login: dict | None = None   # {"user", "password_file"} of the dash role, or None
     path: str = ""              # the entry file (not written)
 
     def to_json(self) -> dict:
@@ -144,7 +147,10 @@ def register(run_dir, site, site_path=None, *, by: str = "run") -> RunEntry:
     from (None: the embedded default site with ``site.run_id``)."""
     run_dir = Path(run_dir)
     ep, listen = endpoint_of(site)
-    e = RunEntry(run_id=site.run_id, key_base=f"{site.key_prefix}/{site.run_id}", endpoint=ep,
+    from ..config import role_credentials, role_password_file
+    user, pw_file = role_credentials(site, "dash")[0], role_password_file(site, "dash")
+    login = {"user": user, "password_file": pw_file} if pw_file is not None else None
+    e = RunEntry(login=login, run_id=site.run_id, key_base=f"{site.key_prefix}/{site.run_id}", endpoint=ep,
                  listen=listen, site=str(Path(site_path).resolve()) if site_path else None,
                  run_dir=str(run_dir.resolve()), pid=os.getpid(), pid_start=_proc_start(os.getpid()),
                  started_at=time.time(), by=by, path=str(run_dir / ENTRY))
@@ -210,7 +216,8 @@ def read_entry(path) -> RunEntry:
                     started_at=float(get("started_at", (int, float))),
                     ended_at=(None if d.get("ended_at") is None
                               else float(get("ended_at", (int, float)))),
-                    ok=get("ok", (bool,), True), by=str(d.get("by", "run")), path=str(path))
+                    ok=get("ok", (bool,), True), by=str(d.get("by", "run")),
+                    login=get("login", (dict,), True), path=str(path))
 
 
 def entries(runs_dir=DEFAULT_RUNS_DIR) -> list[RunEntry]:
