@@ -3,13 +3,15 @@
 #
 #   .ci/container-setup.sh
 #
-# Idempotent. Installs podman, runc and debootstrap (apt), sets the podman engine to runc
+# Idempotent. Installs podman, runc, debootstrap and podman-compose (apt; podman-compose
+# falls back to pip into ./.venv when apt has none), sets the podman engine to runc
 # and conservative default ulimits in /etc/containers/containers.conf (crun fails on some
 # cgroup setups; raising rlimits above the host's is refused in unprivileged sandboxes),
 # and makes the base image localhost/debian-base:bookworm with debootstrap when it is
 # missing. It never fails CI: anything that is not possible is one message and exit 0
 # (the container test then skips, saying why).
 set -uo pipefail
+cd "$(dirname "$0")/.."   # .venv below is the checkout's
 
 BASE_IMAGE="${TELEOP_BASE_IMAGE:-localhost/debian-base:bookworm}"
 SUITE="${TELEOP_BASE_SUITE:-bookworm}"
@@ -43,6 +45,23 @@ if [ ${#missing[@]} -gt 0 ]; then
     fi
 fi
 command -v podman >/dev/null 2>&1 || give_up "podman is not available"
+
+# 1b. podman-compose (tests/test_container.py runs the compose topology with it; it does
+# not install it itself)
+if ! command -v podman-compose >/dev/null 2>&1 \
+        && ! { [ -x .venv/bin/python ] && .venv/bin/python -c "import podman_compose" 2>/dev/null; }; then
+    ok=""
+    if [ -z "${NOROOT:-}" ] && command -v apt-get >/dev/null 2>&1; then
+        say "installing podman-compose (apt)"
+        DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq podman-compose \
+            >/tmp/container-setup-compose.log 2>&1 && ok=1
+    fi
+    if [ -z "$ok" ] && [ -x .venv/bin/python ]; then
+        say "installing podman-compose into .venv (pip)"
+        .venv/bin/python -m pip install -q podman-compose >>/tmp/container-setup-compose.log 2>&1 && ok=1
+    fi
+    [ -n "$ok" ] || say "could not install podman-compose (log: /tmp/container-setup-compose.log); the container test will skip"
+fi
 
 # 2. containers.conf: [engine] runtime = "runc", [containers] default_ulimits
 if [ -z "${NOROOT:-}" ]; then

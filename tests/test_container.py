@@ -3,8 +3,9 @@ containers on a bridge network (docker/compose.yaml, docker/site.toml).
 
 Slow (a few minutes the first time: base image ~1 min, image build ~3 min; later runs
 reuse both, ~30-40 s). Skips, saying why, when podman is missing or cannot run a
-container here, when the base image cannot be made, or when podman-compose is neither
-importable nor installable. ``.ci/container-setup.sh`` prepares a machine for it.
+container here, when the base image cannot be made, or when podman-compose is not
+installed (importable or on PATH; the test installs nothing). ``.ci/container-setup.sh``
+prepares a machine for it, podman-compose included.
 """
 
 from __future__ import annotations
@@ -70,17 +71,15 @@ def _ensure_base_image() -> None:
 
 
 def _compose_cmd() -> list[str]:
-    """podman-compose as ``python -m podman_compose`` (installed into this venv if
-    missing), else one on PATH; skip if neither."""
-    mod = [sys.executable, "-m", "podman_compose"]
-    probe = [sys.executable, "-c", "import podman_compose"]
-    if _run(probe, 60).returncode != 0:
-        _run([sys.executable, "-m", "pip", "install", "-q", "podman-compose"], 300)
-    if _run(probe, 60).returncode == 0:
-        return mod
+    """podman-compose as ``python -m podman_compose`` (importable in this venv), else one on
+    PATH; skip, saying why, if neither: the test installs nothing itself
+    (``.ci/container-setup.sh`` installs it)."""
+    if _run([sys.executable, "-c", "import podman_compose"], 60).returncode == 0:
+        return [sys.executable, "-m", "podman_compose"]
     if shutil.which("podman-compose"):
         return ["podman-compose"]
-    pytest.skip("podman-compose is not importable and `pip install podman-compose` failed")
+    pytest.skip("podman-compose is not installed (neither importable here nor on PATH; "
+                "run .ci/container-setup.sh)")
 
 
 def _inputs_hash() -> str:

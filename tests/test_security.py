@@ -19,7 +19,9 @@ on the slave's host try their luck:
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import stat
 import subprocess
 import sys
 import time
@@ -38,6 +40,7 @@ TN = [sys.executable, "-m", "teleop_net.cli"]
 REPO = Path(__file__).resolve().parent.parent
 ROLES5 = ("master", "slave", "link", "router", "dash")
 HUGE_SEQ = 1e9
+ROGUE_LOG = "zenoh::net::runtime::orchestrator=debug"   # its failed connects, with the reason
 
 needs_openssl = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
 
@@ -142,7 +145,8 @@ def test_bad_policy_file_names_file_and_why(tmp_path):
     (tmp_path / "pol.json5").write_text('{ default_permission: "alow" }')
     (tmp_path / "pol2.json5").write_text('{ rules: [ {id: "r"')
     (tmp_path / "pol.toml").write_text('rules = [')
-    base = 'name = "x"\n[auth]\nuser = "{role}"\npassword = "pw"\n[acl]\nenabled = true\n'
+    base = ('name = "x"\n[auth]\nuser = "{role}"\npassword_file = "{role}.pw"\n'
+            'dictionary_file = "users.txt"\n[acl]\nenabled = true\n')
     for f, why in (("pol.json5", "alow"), ("pol2.json5", "parse"), ("pol.toml", "TOML"),
                    ("nope.json", "no such file")):
         p = tmp_path / "site.toml"
@@ -157,20 +161,24 @@ def test_bad_policy_file_names_file_and_why(tmp_path):
 def test_custom_policy_file_is_used(tmp_path):
     (tmp_path / "pol.json5").write_text(
         '// mine\n{ default_permission: "allow", rules: [], subjects: [], policies: [] }')
+    for r in ROLES5:
+        (tmp_path / f"{r}.pw").write_text(f"pw-{r}\n")
     p = tmp_path / "site.toml"
-    p.write_text('name = "x"\n[auth]\nuser = "{role}"\npassword = "pw"\n'
+    p.write_text('name = "x"\n[auth]\nuser = "{role}"\npassword_file = "{role}.pw"\n'
+                 'dictionary_file = "users.txt"\n'
                  '[acl]\nenabled = true\npolicy_file = "pol.json5"\n'
-                 '[roles.router]\nmode = "router"\n')
+                 '[zenoh]\nmode = "client"\n[roles.router]\nmode = "router"\n')
     site = config.load_site(p)
     d = config.zenoh_config_dict(site, "router")
     assert d["access_control"]["default_permission"] == "allow"
     assert d["access_control"]["enabled"] is True
-    assert d["transport"]["auth"]["usrpwd"] == {"user": "router", "password": "pw"}
+    assert d["transport"]["auth"]["usrpwd"] == {"user": "router", "password": "pw-router",
+                                                "dictionary_file": str(tmp_path / "users.txt")}
     # usrpwd identities are known to the accepting side only: without mTLS only a router
-    # session enforces the policy (peers/clients get none)
+    # session enforces the policy (peers/clients get none), and a client gets no dictionary
     d = config.zenoh_config_dict(site, "slave")
     assert "access_control" not in d
-    assert d["transport"]["auth"]["usrpwd"] == {"user": "slave", "password": "pw"}
+    assert d["transport"]["auth"]["usrpwd"] == {"user": "slave", "password": "pw-slave"}
 
 
 def test_zenoh_tls_mapping_and_roundtrip(tmp_path, certs_dir):
@@ -225,26 +233,24 @@ def test_acl_policy_structure():
     import zenoh
     zenoh.Config.from_json5(json.dumps({"access_control": pol}))  # zenoh accepts it
     # usrpwd identities instead of certificates
-    s2 = config.parse_site('name = "u"\n[auth]\nuser = "tn-{role}"\npassword = "pw"\n'
-                           '[acl]\nenabled = true\n')
+    s2 = config.parse_site('name = "u"\n[auth]\nuser = "tn-{role}"\npassword_file = "{role}.pw"\n'
+                           'dictionary_file = "d.txt"\n[acl]\nenabled = true\n')
     subj = {s["id"]: s for s in acl_policy(s2)["subjects"]}
     assert subj["role_slave"] == {"id": "role_slave", "usernames": ["tn-slave"]}
 
 
 @needs_openssl
 def test_certs_command_verifies_against_ca(tmp_path):
+    """``teleop-net certs`` itself (the command, not the library): certificates that
+    verify, keys 0600 in a folder made 0700, the printed [tls] table usable as is."""
     r = subprocess.run([*TN, "certs", "--out", str(tmp_path / "c"), "--ip", "10.200.0.1",
                         "--ip", "10.200.0.2", "--dns", "localhost", "--role", "extra"],
                        capture_output=True, text=True, timeout=60)
-    if "invalid choice" in r.stderr:
-        from teleop_net.net.certs import make_certs, site_snippet   # not wired into cli.py yet
-        make_certs(tmp_path / "c", ips=["10.200.0.1", "10.200.0.2"], dns=["localhost"],
-                   roles=[*ROLES5, "extra"])
-        out = site_snippet(tmp_path / "c")
-    else:
-        assert r.returncode == 0, r.stderr
-        out = r.stdout
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
     c = tmp_path / "c"
+    assert stat.S_IMODE(c.stat().st_mode) == 0o700
+    assert stat.S_IMODE((c / "ca.key").stat().st_mode) == 0o600
     for role in (*ROLES5, "extra"):
         v = subprocess.run(["openssl", "verify", "-CAfile", str(c / "ca.crt"),
                             "-purpose", "sslserver", str(c / f"{role}.crt")],
@@ -260,7 +266,7 @@ def test_certs_command_verifies_against_ca(tmp_path):
         assert f"CN = {role}" in txt or f"CN={role}" in txt
         assert "IP Address:10.200.0.1" in txt and "IP Address:10.200.0.2" in txt
         assert "DNS:localhost" in txt
-        assert (c / f"{role}.key").stat().st_mode & 0o077 == 0
+        assert stat.S_IMODE((c / f"{role}.key").stat().st_mode) == 0o600
     # the snippet is a valid [tls]/[acl] table for a tls/ site
     site_text = ('name = "x"\n[zenoh]\nlisten = ["tls/10.200.0.1:0"]\n'
                  + "\n".join(ln for ln in out.splitlines() if not ln.startswith("#")))
@@ -273,6 +279,25 @@ def test_certs_command_verifies_against_ca(tmp_path):
     v = subprocess.run(["openssl", "verify", "-CAfile", str(c / "ca.crt"),
                         str(tmp_path / "rogue" / "link.crt")], capture_output=True, text=True)
     assert v.returncode != 0
+
+
+@needs_openssl
+def test_certs_command_tightens_an_existing_folder_to_0700(tmp_path):
+    c = tmp_path / "certs"
+    c.mkdir(mode=0o755)
+    os.chmod(c, 0o755)
+    r = subprocess.run([*TN, "certs", "--out", str(c)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert stat.S_IMODE(c.stat().st_mode) == 0o700
+    assert all(stat.S_IMODE(k.stat().st_mode) == 0o600 for k in c.glob("*.key"))
+    assert len(list(c.glob("*.key"))) == 1 + len(ROLES5)
+
+
+def test_certs_folder_is_ignored_by_git():
+    if shutil.which("git") is None or not (REPO / ".git").exists():
+        pytest.skip("needs git and a checkout")
+    r = subprocess.run(["git", "check-ignore", "-q", "certs/ca.key"], cwd=REPO)
+    assert r.returncode == 0, "certs/ is not in .gitignore: private keys would be offered for commit"
 
 
 def test_certs_bad_input():
@@ -380,9 +405,10 @@ def tls_run(tmp_path_factory):
         common = ["--run-id", run_id, "--out", str(out_dir), "--duration", str(duration),
                   "--no-fifo"]
 
-        def spawn(ns, *args, py=False):
+        def spawn(ns, *args, py=False, env=None):
             cmd = ["ip", "netns", "exec", ns, *([sys.executable, "-c"] if py else TN), *args]
-            p = subprocess.Popen(cmd, cwd=tmp, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+            p = subprocess.Popen(cmd, cwd=tmp, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                 env=env)
             procs.append(p)
             return p
         roles = [spawn(a, "link", "--site", site_m, "--profile", "constant_200ms", *common),
@@ -407,7 +433,8 @@ def tls_run(tmp_path_factory):
         insider = spawn(b, ATTACKER, site_s, run_id, str(certs / "ca.crt"), str(certs / "dash.crt"),
                         str(certs / "dash.key"), str(HUGE_SEQ), "3", "1", py=True)
         outsider = spawn(b, ATTACKER, site_s, run_id, str(rogue / "ca.crt"), str(rogue / "link.crt"),
-                         str(rogue / "link.key"), str(2 * HUGE_SEQ), "3", "0", py=True)
+                         str(rogue / "link.key"), str(2 * HUGE_SEQ), "3", "0", py=True,
+                         env={**os.environ, "RUST_LOG": ROGUE_LOG})   # says why it failed
         out = {}
         for name, p in (("insider", insider), ("outsider", outsider), ("cond", cond)):
             try:
@@ -457,11 +484,15 @@ def test_tls_two_host_run_works(tls_run):
 @pytest.mark.slow
 def test_peer_without_valid_certificate_gets_nothing(tls_run):
     r = tls_run["outsider"]
-    assert r is not None, tls_run["out"]["outsider"][1][-2000:]
-    # its session may open (peers retry connecting in the background) but no handshake
-    # succeeds: no peer, no sample, no liveliness token in 3 s of a running run
-    assert r["received"] == 0 and r["alive_seen"] == [], r
-    assert r.get("peers", 0) == 0 or r["error"], r
+    text = tls_run["out"]["outsider"][1]
+    assert r is not None, text[-2000:]
+    # its session opens (a peer retries connecting in the background: no error of its own)
+    # but no TLS handshake succeeds: no peer, no sample, no liveliness token in 3 s of a
+    # running run, and zenoh says why: the run's certificate does not verify against the
+    # rogue's CA (the two CAs share a name, so it is the signature that fails)
+    assert r["opened"] and r["error"] is None and r["sent"] > 100, r
+    assert r["peers"] == 0 and r["received"] == 0 and r["alive_seen"] == [], r
+    assert "invalid peer certificate" in text, text[-3000:]
 
 
 @pytest.mark.slow
