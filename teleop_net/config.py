@@ -305,7 +305,7 @@ class _V:
         self.str_(what, v)
         if not _RUN_ID_RE.match(v):
             self.fail(what, f"{v!r} is not a run name: 1-64 letters, digits, . _ - starting with "
-                            "a letter or digit (it names the run folder and a key chunk)")
+                            "a letter or digit (it names the run folder and a key expression chunk)")
         return v
 
     def parsed(self, what, v, parse):

@@ -29,17 +29,18 @@ PROC_TIMEOUT_S = 600
 WAIT_S = 300
 
 # The README's client, standalone: only zenoh and msgpack (no teleop_net). Reads the
-# registry entry, joins the run as a peer (as the run's own roles do: gossip then meshes it
-# with master and slave), decodes telemetry until it has one map of every role.
+# registry entry, logs in to the run's router with the run's dash login (a client, as the
+# run's own roles are), decodes telemetry until it has one map of every role.
 CLIENT = r'''
 import json, sys, time
 import msgpack, zenoh
 reg = json.load(open(sys.argv[1]))
 conf = zenoh.Config()
-conf.insert_json5("mode", '"peer"')
+conf.insert_json5("mode", '"client"')
 conf.insert_json5("connect/endpoints", json.dumps([reg["endpoint"]]))
-conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-conf.insert_json5("scouting/multicast/enabled", "false")
+login = reg["login"]                      # the run's per-run credentials: user + 0600 file
+conf.insert_json5("transport/auth/usrpwd", json.dumps(
+    {"user": login["user"], "password": open(login["password_file"]).read().strip()}))
 seen = {}
 deadline = time.monotonic() + float(sys.argv[2])
 with zenoh.open(conf) as s, s.declare_subscriber(reg["key_base"] + "/telemetry/*") as sub:
@@ -138,7 +139,8 @@ async def test_dash_and_a_plain_zenoh_client_attach_to_a_run_with_no_flags(tmp_p
     assert summary["completed"] and summary["run_id"] == entry["run_id"]
     assert summary["attach"] == {"endpoint": entry["endpoint"], "key_base": entry["key_base"],
                                  "registry": str(runs_dir / entry["run_id"] / runs.ENTRY),
-                                 "site": entry["site"]}
+                                 "site": entry["site"], "login": entry["login"]}
+    assert entry["login"]["user"] == "dash"                # a run of the default site logs in
     hint = [ln for ln in err.splitlines() if "attach: teleop-net dash" in ln]
     assert hint and entry["endpoint"] in hint[0] and entry["run_id"] in hint[0]
 

@@ -211,7 +211,7 @@ SCHEMA = {
               for r in ("master", "slave", "link", "dash", "router")},
     "tls": {"root_ca": "path", "cert": "path", "key": "path", "mtls": "bool",
             "verify_name_on_connect": "bool"},
-    "auth": {"user": "str", "password": "str", "dictionary_file": "path"},
+    "auth": {"user": "str", "password": "str", "password_file": "path", "dictionary_file": "path"},
     "acl": {"enabled": "bool", "policy_file": "path"},
     "experiment": {"controller": "str", "profile": "str", "scenario": "str",
                    "duration_s": "num", "seed": "int"},

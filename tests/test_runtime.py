@@ -7,6 +7,7 @@ check what the run folder and the launcher's summary say.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import signal
@@ -169,9 +170,15 @@ async def test_garbage_on_the_run_keys_is_counted_not_fatal(tmp_path):
     site = config.load_site(site_file)
     keys = transport.Keys.of(site)
     junk = [b"", b"\x00", b"\xff" * 600, b"\x95\x02\x01\x00\xc4\x00\x00", os.urandom(123)]
-    with transport.open_session(site, "dash") as sess:
-        pubs = [sess.publisher(k) for k in (keys.m2s_rx, keys.s2m_rx, keys.m2s_tx, keys.s2m_tx,
-                                            keys.m2s_ahead, keys.s2m_ahead)]
+    # the run's access control lets each key be put only by its role's login, so the junk
+    # comes from a second session of each (the logins of the run's own credential files)
+    by_role = {"link": (keys.m2s_rx, keys.s2m_rx, keys.m2s_ahead, keys.s2m_ahead),
+               "master": (keys.m2s_tx,), "slave": (keys.s2m_tx,)}
+    with contextlib.ExitStack() as stack:
+        pubs = []
+        for role, ks in by_role.items():
+            sess = stack.enter_context(transport.open_session(site, role))
+            pubs += [sess.publisher(k) for k in ks]
         await asyncio.sleep(0.3)
         for _ in range(20):
             for p in pubs:

@@ -157,8 +157,14 @@ def _run_local(args, exp, run_id: str, site, hub_role: str) -> dict:
     run_dir.mkdir(parents=True, exist_ok=True)
     site_path = run_dir / "site.toml"
     site_path.write_text(config.site_to_toml(site))   # paths to the secrets, never one
-    entry = runs.register(run_dir, site, site_path)   # `teleop-net dash` finds it from here
-    log("run", runs.attach_hint(entry, Path(args.runs_dir or site.record_dir)))
+    reg: dict = {}
+
+    def register() -> dict:
+        """Once the launcher's session is open (a secured run's hub is then up): register
+        the run, so that `teleop-net dash` and other clients find it from here on."""
+        reg["entry"] = entry = runs.register(run_dir, site, site_path)
+        log("run", runs.attach_hint(entry, Path(args.runs_dir or site.record_dir)))
+        return attach_info(entry)
     faults = parse_faults(getattr(args, "fault", None) or [],
                           getattr(args, "restart_link_at", None), float(args.duration))
     # a bare 1 kHz loop with the roles' scheduling, just before them: the machine's own
@@ -188,7 +194,7 @@ def _run_local(args, exp, run_id: str, site, hub_role: str) -> dict:
     try:
         summary = conduct(site, exp, run_dir, spawn=spawn, procs=procs,
                           dash=getattr(args, "dash", False), netem=args.netem,
-                          faults=faults, respawn=respawn, attach=attach_info(entry),
+                          faults=faults, respawn=respawn, attach=register,
                           calibration=calibration, role=hub_role)
         ok = bool(summary.get("ok"))
         return summary
@@ -196,7 +202,8 @@ def _run_local(args, exp, run_id: str, site, hub_role: str) -> dict:
         _stop_all(procs)
         for f in logs.values():
             f.close()
-        runs.mark_ended(entry, ok)
+        if "entry" in reg:
+            runs.mark_ended(reg["entry"], ok)
 
 
 def attach_info(entry) -> dict:
@@ -267,7 +274,7 @@ def _inject(faults, procs, events: RunEvents, respawn, stop: threading.Event) ->
 
 def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = False,
             netem: str | None = None, alive_timeout_s: float = ALIVE_TIMEOUT_S,
-            faults=(), respawn=None, attach: dict | None = None,
+            faults=(), respawn=None, attach=None,
             calibration: dict | None = None, role: str = "dash") -> dict:
     """Wait for the roles' liveliness, start them together, watch, stop, merge.
 
@@ -275,7 +282,8 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
     (roles started elsewhere: containers, other hosts) it ends when every role's
     liveliness token is gone after the start. The roles must write into ``run_dir``
     (shared folder) for the merged metrics. ``attach`` (how a client finds the run,
-    :func:`attach_info`) goes into the summary as is. ``role``: the identity of this
+    :func:`attach_info`) goes into the summary as is; a callable giving it is called once
+    this session is open, before any role is spawned (``run`` registers the run there). ``role``: the identity of this
     session (``dash``; ``router`` when the launcher is the run's hub, as in a secured
     one-host run).
     """
@@ -286,7 +294,7 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
     keys = transport.Keys.of(site)
     summary: dict = {"run_id": site.run_id, "run_dir": str(run_dir),
                      "duration_s": float(exp.duration)}
-    if attach is not None:
+    if attach is not None and not callable(attach):
         summary["attach"] = attach
     interrupted = False
     watch_stop = threading.Event()
@@ -295,6 +303,8 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
         while not watch_stop.wait(0.02):
             events.check_silence()
     with transport.open_session(site, role) as sess:
+        if callable(attach):
+            summary["attach"] = attach()
         sess.watch_liveliness(keys.alive_all, events.on_alive, history=True)
         sess.callback_subscriber(keys.telemetry_all, events.on_telemetry)
         ctl = sess.publisher(keys.control, realtime=True)
