@@ -333,7 +333,7 @@ class _V:
 
 # the experiment's and the link's specs, checked when the site loads (the parsers the roles
 # use; imported when needed: they bring numpy and the kernels' modules)
-SCENARIOS = ("free", "contact")    # teleop_net.sim.SCENARIOS
+SCENARIOS = ("free", "contact")    # teleop_net.model.experiment.SCENARIOS
 ORDERS = ("fifo", "reorder")       # teleop_net.model.netem.ORDERS
 
 

@@ -387,7 +387,7 @@ class _Validator:
         if key not in self.cache:
             from .model.controllers import make_controller_params
             from .kernels.layout import ROLE_MASTER, ROLE_SLAVE
-            from .sim import DT
+            from .limits import DT
             for role in (ROLE_MASTER, ROLE_SLAVE):
                 make_controller_params(spec, role, DT, 0, where=f"{self.where}: controller {s}")
             self.cache[key] = [spec.name, sorted((k, float(v)) for k, v in spec.overrides)]
@@ -485,7 +485,8 @@ def _profile(s: str):
 
 def run_point(point: Point, run_dir: str | None = None):
     """Run one experiment (on a worker): (metrics or None, error line or None, seconds)."""
-    from .sim import make_experiment, run_experiment
+    from .model.experiment import make_experiment
+    from .sim import run_experiment
     t0 = time.perf_counter()
     try:
         netem = None

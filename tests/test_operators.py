@@ -17,9 +17,10 @@ from teleop_net.errors import InputError
 from teleop_net.kernels import operator as O
 from teleop_net.kernels.layout import R_Q
 from teleop_net.model import operators as ops
-from teleop_net.sim import (
-    human_params_for, make_experiment, make_sides, operator_reference_for, run_experiment,
+from teleop_net.model.experiment import (
+    human_params_for, make_experiment, make_sides, operator_reference_for,
 )
+from teleop_net.sim import run_experiment
 
 DT = 1e-3
 

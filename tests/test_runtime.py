@@ -163,11 +163,19 @@ async def test_killing_the_slave_puts_the_master_in_safe_state(tmp_path):
     master = np.load(tmp_path / run_id / "master.npy")
     in_safe = master["safe"] > 0
     assert in_safe.any()
-    # safe state: no coupling torque, damping only (torque opposes the velocity)
+    # safe state: no coupling torque, damping only (the torque beyond gravity compensation,
+    # which every controller applies by default, opposes the velocity)
+    from teleop_net.kernels.plant import gravity
+    from teleop_net.model.robots import make_plant_params
     k = np.where(master["t"] >= eps[0]["t_enter_s"])[0][10:]
     assert in_safe[k].all()
     tau = np.stack([master[f"tau{j}"][k] for j in range(3)], 1)
+    q = np.stack([master[f"q{j}"][k] for j in range(3)], 1)
     qd = np.stack([master[f"qd{j}"][k] for j in range(3)], 1)
+    pp, g = make_plant_params("phantom_omni"), np.zeros(3)
+    for i in range(len(k)):
+        gravity(q[i].copy(), pp, g)
+        tau[i] -= g
     assert np.all(tau * qd <= 1e-12)
     _ = t_kill
 

@@ -275,6 +275,7 @@ def test_operator_reference_beside_the_kernel_gives_the_same_metrics(monkeypatch
     def boom(*a):
         raise RuntimeError("reference failed")
 
-    monkeypatch.setattr(sim, "operator_reference", boom)
+    from teleop_net.model import experiment
+    monkeypatch.setattr(experiment, "operator_reference", boom)   # what the thread computes
     with pytest.raises(RuntimeError, match="reference failed"):
         run_experiment(exp)

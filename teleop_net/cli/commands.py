@@ -58,7 +58,8 @@ def _netem(spec):
 
 def cmd_sim(args) -> int:
     from ..observe.recording import write_run
-    from ..sim import make_experiment, run_experiment
+    from ..model.experiment import make_experiment
+    from ..sim import run_experiment
     exp = make_experiment(args.controller, args.profile, args.scenario, _duration(args.duration),
                           args.seed, _netem(args.netem), operator=args.operator)
     res = run_experiment(exp)

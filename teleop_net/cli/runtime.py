@@ -36,7 +36,7 @@ def _site(args):
 
 
 def _experiment(site):
-    from ..sim import make_experiment
+    from ..model.experiment import make_experiment
     e = site.experiment
     return make_experiment(e.controller, e.profile, e.scenario, e.duration_s, e.seed,
                            operator=e.operator)

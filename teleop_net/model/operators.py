@@ -3,7 +3,7 @@
 The operator is an active intention q_ref(t) plus a passive arm impedance (K_h, B_h):
 tau_h = K_h (q_ref(t) - q) - B_h q' (:mod:`teleop_net.kernels.operator`). These specs
 choose q_ref(t); the one array they make (:func:`human_params`) is what both runtimes hand
-the master's kernel (:func:`teleop_net.sim.make_sides`: the lockstep simulator and each
+the master's kernel (:func:`teleop_net.model.experiment.make_sides`: the lockstep simulator and each
 real-time node), and what the metrics' q_ref is computed from, so the reference is the same
 everywhere.
 

@@ -128,7 +128,7 @@ def _child_cmd(role: str, args, run_id: str, run_dir: Path, site_path: Path,
 def run_local(args) -> dict:
     """Run the distributed job on this host; returns the merged summary."""
     from .. import config
-    from ..sim import make_experiment
+    from ..model.experiment import make_experiment
 
     exp = make_experiment(args.controller, args.profile, args.scenario, float(args.duration),
                           args.seed, operator=getattr(args, "operator", None))
@@ -398,7 +398,7 @@ def merge_run(run_dir: Path, exp, site, netem) -> dict:
     from ..observe.recording import LINK_LOG_DTYPE
     from ..model.metrics import compute_metrics
     from ..observe.recording import as_plain, write_run
-    from ..sim import operator_reference_for
+    from ..model.experiment import operator_reference_for
 
     out: dict = {}
     roles = {}

@@ -37,8 +37,8 @@ from ..kernels.side import side_tick
 from .rtloop import ControlListener, DeadlineLoop, log, try_sched_fifo
 from ..kernels import delayline as dlk
 from ..kernels.layout import PK_SEQ, PK_TSEND
-from ..sim import MAX_RX_PER_TICK as SIM_MAX_RX_PER_TICK
-from ..sim import RELEASE_EPS, Experiment, make_sides
+from ..model.experiment import MAX_RX_PER_TICK as SIM_MAX_RX_PER_TICK
+from ..model.experiment import RELEASE_EPS, Experiment, make_sides
 
 ROLES = {"master": ROLE_MASTER, "slave": ROLE_SLAVE}
 TELEMETRY_EVERY = 20      # ticks: 50 Hz

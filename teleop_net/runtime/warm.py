@@ -171,7 +171,8 @@ class CompileProgress:
 
 
 def _warm_sim() -> None:
-    from ..sim import make_experiment, run_experiment
+    from ..model.experiment import make_experiment
+    from ..sim import run_experiment
     from ..model.netem import parse_netem
     run_experiment(make_experiment("proposed", "constant_200ms", "contact", 0.01))
     # netem's random draws (jitter, loss, duplicate, corrupt, reorder) are their own kernels
@@ -182,7 +183,7 @@ def _warm_sim() -> None:
 
 def _warm_node() -> None:
     from .node import warm_up
-    from ..sim import make_experiment
+    from ..model.experiment import make_experiment
     exp = make_experiment("proposed", "constant_200ms", "contact", 0.01)
     warm_up(0, exp)
     warm_up(1, exp)
