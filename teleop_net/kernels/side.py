@@ -22,7 +22,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ..jit import kernel, model_helper, model_kernel
+from ..jit import model_helper, model_kernel
 from .fuzzy import fuzzy_output_and_update
 from .layout import (
     CP_A0, CP_AINF, CP_B_IMP, CP_B_WAVE, CP_BETA, CP_CHAN_PC_ON, CP_CONTROLLER, CP_D_PPC,
@@ -192,14 +192,14 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         r[j] = x[3 + j] + delta * x[j] - ksel * test[j]
 
     A = performance_bound(t, cp[CP_A0], cp[CP_AINF], cp[CP_L_PPC])
-    P_c = 0.0
-    P_c_star = 0.0
-    P_cx = 0.0
-    P_cp = 0.0
-    G_c = 0.0
-    P_s = math.nan       # no side observer (pd-d, wave): undefined
-    P_s_star = math.nan  # no side passivity controller: undefined (docs/metrics.md)
-    G_s = 0.0
+    P_chan = 0.0
+    P_chan_star = 0.0
+    P_chan_exact = 0.0
+    P_chan_paper = 0.0
+    G_chan = 0.0
+    P_side = math.nan       # no side observer (pd-d, wave): undefined
+    P_side_star = math.nan  # no side passivity controller: undefined (docs/metrics.md)
+    G_side = 0.0
     VI = 0.0
     ch_in = 0.0
     ch_out = 0.0
@@ -298,25 +298,25 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
             acc += acc2[j]
             e[j] = rr[j] - r[j]
         if master:
-            P_cx = P0 - (sq - acc) / (Mi * kB)          # exact, docs/model.md section 5
-            P_cp = P0 - eps * sq / (Mi * kB)            # (41)
+            P_chan_exact = P0 - (sq - acc) / (Mi * kB)          # exact, docs/model.md section 5
+            P_chan_paper = P0 - eps * sq / (Mi * kB)            # (41)
         else:
-            P_cx = P0 - Mi * (sq - acc) / kB
-            P_cp = P0 - Mi * eps * sq / kB              # (42)
-        P_c = P_cx if exact else P_cp
+            P_chan_exact = P0 - Mi * (sq - acc) / kB
+            P_chan_paper = P0 - Mi * eps * sq / kB              # (42)
+        P_chan = P_chan_exact if exact else P_chan_paper
         capped = False
         if cp[CP_CHAN_PC_ON] > 0.0:
             if master:
-                G_c, capped = passivity_gain_channel_master(P_c, VV, floor, cap)   # (47)
-                P_c_star = P_c + G_c * VV
+                G_chan, capped = passivity_gain_channel_master(P_chan, VV, floor, cap)   # (47)
+                P_chan_star = P_chan + G_chan * VV
             else:
-                G_c, capped = passivity_gain_channel_slave(P_c, VV, floor, cap)    # (48)
-                P_c_star = P_c - G_c * VV
+                G_chan, capped = passivity_gain_channel_slave(P_chan, VV, floor, cap)    # (48)
+                P_chan_star = P_chan - G_chan * VV
         else:
-            P_c_star = P_c
+            P_chan_star = P_chan
         if capped:
             cs[CS_N_CAP] += 1.0
-        if G_c != 0.0:
+        if G_chan != 0.0:
             cs[CS_N_CHAN_ACT] += 1.0
 
         # ---- PPC (55)-(56) and fuzzy (57), (61)-(62) ---------------------------------------
@@ -349,7 +349,7 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
                     st.theta[j], x[3 + j], x[j], cp[CP_QD_RANGE], cp[CP_Q_RANGE], -e[j],
                     cp[CP_LAMBDA], cp[CP_LEAK], cp[CP_THETA_MAX], dt)
         if law == PPC_SAMPLED:
-            gcb = -beta * G_c if master else beta * G_c
+            gcb = -beta * G_chan if master else beta * G_chan
             # (its own count of e outside the envelope is not added: the exceedance
             # block below counts every controller once)
             ppc_sampled_tick(e, rr, r, fz, gcb, t + dt, A, cp, cs, ppc)
@@ -359,38 +359,38 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         # slave:  tau_pre = beta(r_m(t-T1) - r_s) + beta G_cs r_s + ppc - f^   (60)
         # side observers (49)-(50) with I_in = tau_pre/beta (master) and
         # V_in = tau_pre/beta - 2 V_s (slave): the bare beta-coupling is then passive on
-        # both sides and P_m, P_s watch what PPC + fuzzy inject (docs/model.md).
+        # both sides and P_side (the paper's P_m on the master, P_s on the slave) watches what PPC + fuzzy inject (docs/model.md).
         RR = 0.0
-        Pside = 0.0
+        P_side_sum = 0.0
         for j in range(3):
             if master:
-                tau[j] = beta * (rr[j] - r[j]) - beta * G_c * r[j] + ppc[j] - fz[j]
+                tau[j] = beta * (rr[j] - r[j]) - beta * G_chan * r[j] + ppc[j] - fz[j]
                 I_in = tau[j] / beta
-                Pside += (-r[j]) * I_in - r[j] * (-rr[j])      # V_ou I_in - V_m I_m
+                P_side_sum += (-r[j]) * I_in - r[j] * (-rr[j])      # V_ou I_in - V_m I_m
             else:
-                tau[j] = beta * (rr[j] - r[j]) + beta * G_c * r[j] + ppc[j] - fz[j]
+                tau[j] = beta * (rr[j] - r[j]) + beta * G_chan * r[j] + ppc[j] - fz[j]
                 V_in = tau[j] / beta - 2.0 * rr[j]
-                Pside += rr[j] * (-r[j]) - V_in * r[j]         # V_s I_s - V_in I_ou
+                P_side_sum += rr[j] * (-r[j]) - V_in * r[j]         # V_s I_s - V_in I_ou
             RR += r[j] * r[j]
-        P_s = Pside
+        P_side = P_side_sum
         if cp[CP_SIDE_PC_ON] > 0.0:
             if master:
-                P_net = P_s - G_c * VV
-                G_s, capped = passivity_gain_master(P_net, RR, floor, cap)          # (53)
-                P_s_star = P_net + G_s * RR
+                P_net = P_side - G_chan * VV
+                G_side, capped = passivity_gain_master(P_net, RR, floor, cap)          # (53)
+                P_side_star = P_net + G_side * RR
             else:
-                P_net = P_s + G_c * VV
-                G_s, capped = passivity_gain_slave(P_net, RR, floor, cap)           # (54)
-                P_s_star = P_net - G_s * RR
+                P_net = P_side + G_chan * VV
+                G_side, capped = passivity_gain_slave(P_net, RR, floor, cap)           # (54)
+                P_side_star = P_net - G_side * RR
             if capped:
                 cs[CS_N_CAP] += 1.0
-            if G_s != 0.0:
+            if G_side != 0.0:
                 cs[CS_N_SIDE_ACT] += 1.0
             for j in range(3):
                 if master:
-                    tau[j] -= beta * G_s * r[j]
+                    tau[j] -= beta * G_side * r[j]
                 else:
-                    tau[j] += beta * G_s * r[j]
+                    tau[j] += beta * G_side * r[j]
 
     # ---- envelope exceedance (26), every controller, against the same A(t) (27) ------------
     # whether or not a PPC term acts on e: the sign of e(0) picks the asymmetric side
@@ -416,9 +416,9 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         ppc_sampled_applied(cs, tau_nm, grav, unit)
     cs[CS_N_SAT] += n_sat
     cs[CS_N_VIOL] += n_viol
-    cs[CS_E_CHAN] += P_c_star * dt
-    if P_s_star == P_s_star:  # a side passivity controller acted on the port this tick
-        cs[CS_E_SIDE] += P_s_star * dt
+    cs[CS_E_CHAN] += P_chan_star * dt
+    if P_side_star == P_side_star:  # a side passivity controller acted on the port this tick
+        cs[CS_E_SIDE] += P_side_star * dt
 
     # recording row: the state at the start of the tick and what the controller did
     rec[R_T] = t
@@ -435,16 +435,16 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         rec[R_F + j] = fz[j]
         rec[R_PPC + j] = ppc[j]
     rec[R_A] = A
-    rec[R_PC] = P_c
-    rec[R_PCS] = P_c_star
-    rec[R_GC] = G_c
-    rec[R_PCX] = P_cx
-    rec[R_PCP] = P_cp
-    rec[R_PS] = P_s
-    rec[R_PSS] = P_s_star
-    rec[R_GS] = G_s
+    rec[R_PC] = P_chan
+    rec[R_PCS] = P_chan_star
+    rec[R_GC] = G_chan
+    rec[R_PCX] = P_chan_exact
+    rec[R_PCP] = P_chan_paper
+    rec[R_PS] = P_side
+    rec[R_PSS] = P_side_star
+    rec[R_GS] = G_side
     rec[R_EC] = cs[CS_E_CHAN]
-    rec[R_ES] = cs[CS_E_SIDE] if P_s_star == P_s_star else math.nan
+    rec[R_ES] = cs[CS_E_SIDE] if P_side_star == P_side_star else math.nan
     rec[R_VI] = VI
     rec[R_CIN] = ch_in
     rec[R_COUT] = ch_out
