@@ -359,7 +359,8 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         # slave:  tau_pre = beta(r_m(t-T1) - r_s) + beta G_cs r_s + ppc - f^   (60)
         # side observers (49)-(50) with I_in = tau_pre/beta (master) and
         # V_in = tau_pre/beta - 2 V_s (slave): the bare beta-coupling is then passive on
-        # both sides and P_side (the paper's P_m on the master, P_s on the slave) watches what PPC + fuzzy inject (docs/model.md).
+        # both sides and P_side (the paper's P_m on the master, P_s on the slave) watches
+        # what PPC + fuzzy inject (docs/model.md).
         RR = 0.0
         P_side_sum = 0.0
         for j in range(3):
