@@ -34,7 +34,9 @@ Schema (every table and field optional except ``name``; unknown ones are errors)
 Paths are relative to the site file's folder. Certificate, key and dictionary files are
 checked when a role's session is opened (:func:`check_files`, naming the file, field and
 path), so a host holds only the keys of the roles it runs.
-    [experiment]  controller, profile, scenario (str), duration_s (float > 0), seed (int >= 0)
+    [experiment]  controller, profile, scenario (str), duration_s (float > 0), seed (int >= 0),
+                  operator (str: sine,... | push,... | moves,... | file:PATH; absent = the
+                  scenario's: sine for free, push for contact)
     [link]        netem (str, netem-style spec; absent = none), order (str)
     [[bridge]]    src (key expression), dst (key prefix), profile (spec), netem (spec):
                   one rule of ``teleop-net link`` in bridge mode (teleop_net.runtime.bridge)
@@ -168,6 +170,7 @@ class ExperimentConf:
     scenario: str = "free"
     duration_s: float = 20.0
     seed: int = 0
+    operator: str | None = None   # operator model spec (teleop_net.model.operators); None: the scenario's
 
 
 @dataclass(frozen=True)
@@ -339,7 +342,7 @@ class _V:
 
 # the experiment's and the link's specs, checked when the site loads (the parsers the roles
 # use; imported when needed: they bring numpy and the kernels' modules)
-SCENARIOS = ("free", "contact")    # teleop_net.sim.SCENARIOS
+SCENARIOS = ("free", "contact")    # teleop_net.model.experiment.SCENARIOS
 ORDERS = ("fifo", "reorder")       # teleop_net.model.netem.ORDERS
 
 
@@ -348,9 +351,9 @@ def _parse_controller(s: str) -> None:
     parse_controller(s, where=repr(s))
 
 
-def _load_profile(s: str) -> None:
-    from .model.profiles import load_profile
-    load_profile(s)
+def _parse_operator(s: str) -> None:
+    from .model.operators import parse_operator
+    parse_operator(s, where=repr(s))
 
 
 def _parse_netem(s: str) -> None:
@@ -364,7 +367,7 @@ def _profile_spec(s: str) -> None:
 
 
 def _bridge(v: "_V", what: str, val: Any) -> tuple:
-    from .runtime.bridge import check_dst, check_rules, check_src
+    from .net.keys import check_dst, check_rules, check_src
     if not isinstance(val, list):
         v.fail(what, f"expected an array of tables ([[bridge]]), got {_tname(val)}")
     out = []
@@ -555,10 +558,11 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
             "enabled": v.bool_, "policy_file": lambda w2, y: v.path(w2, y, base)})),
         "experiment": lambda w, x: ExperimentConf(**_fields(v, w, x, {
             "controller": lambda w2, y: v.parsed(w2, y, _parse_controller),
-            "profile": lambda w2, y: v.parsed(w2, y, _load_profile),
+            "profile": lambda w2, y: v.parsed(w2, y, _profile_spec),
             "scenario": lambda w2, y: v.choice(w2, y, SCENARIOS),
             "duration_s": lambda w2, y: _duration(v, w2, y),
-            "seed": lambda w2, y: v.int_(w2, y, 0, 2**63 - 1)})),
+            "seed": lambda w2, y: v.int_(w2, y, 0, 2**63 - 1),
+            "operator": lambda w2, y: v.parsed(w2, y, _parse_operator)})),
         "link": lambda w, x: LinkConf(**_fields(v, w, x, {
             "netem": lambda w2, y: (v.parsed(w2, y.strip(), _parse_netem) if v.str_(w2, y, empty=True).strip()
                                     else None),

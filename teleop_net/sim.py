@@ -16,99 +16,29 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from .model.controllers import (
-    ControllerSpec, make_controller_params, parse_controller, resolve_plant_dependent,
-)
-from .errors import InputError
 from .jit import helper, kernel
 from .kernels import delayline as dlk
-from .kernels.layout import PK_SEQ, PK_WIDTH, REC_WIDTH, ROLE_MASTER, ROLE_SLAVE
-from .kernels.operator import (
-    EXT_HUMAN, EXT_NONE, EXT_WALL, HP_Q_HOME, SCENARIO_CONTACT, SCENARIO_FREE,
-    make_force_observer_state, make_human_params, make_wall_params,
+from .kernels.layout import PK_SEQ, PK_WIDTH, REC_WIDTH
+from .kernels.side import side_tick
+from .limits import DT
+from .model.experiment import (
+    MAX_RX_PER_TICK, PACKET_BYTES, RELEASE_EPS, SCENARIOS, Experiment, make_experiment,
+    make_sides, netem_params_for, operator_reference_for,
 )
-from .kernels.side import SideParams, make_side_state, side_tick
-from .limits import DT, check_duration, check_seed  # DT: the seed's 1 kHz control loop
-from .model.metrics import compute_metrics, operator_reference
+from .model.metrics import compute_metrics
 from .model.metrics import load_kernels as load_metrics_kernels
-from .observe.pages import mapped
-from .model.profiles import Profile, profile_arrays, profile_from_spec
-from .model.robots import make_plant_params
+from .model.profiles import profile_arrays
+from .pages import mapped
 
-SCENARIOS = {"free": SCENARIO_FREE, "contact": SCENARIO_CONTACT}
-PACKET_BYTES = 8 * PK_WIDTH + 16  # wire size used for netem 'rate' in the simulator
-RELEASE_EPS = 1e-9  # s: a packet due at t is delivered at the tick at t (float round-off)
-MAX_RX_PER_TICK = 4096
-
-
-@dataclass(frozen=True)
-class Experiment:
-    """Everything a run depends on (validated once, here)."""
-
-    controller: ControllerSpec
-    profile: Profile
-    scenario: str = "free"
-    duration: float = 20.0
-    seed: int = 0
-    dt: float = DT
-    netem: object = None  # teleop_net.model.netem.NetemSpec or None (pure profile replay)
-    master_plant: str = "phantom_omni"
-    slave_plant: str = "phantom_desktop"
-    extra: dict = field(default_factory=dict)
-
-
-def make_experiment(controller: str = "proposed", profile: str = "slow_varying",
-                    scenario: str = "free", duration: float = 20.0, seed: int = 0,
-                    netem=None) -> Experiment:
-    """Parse and validate user input into an :class:`Experiment` (raises InputError)."""
-    spec = parse_controller(controller)
-    prof = profile_from_spec(profile)   # a shipped name, a CSV path or a generator spec
-    if scenario not in SCENARIOS:
-        raise InputError("--scenario", scenario, "must be free or contact")
-    duration = check_duration(duration, "--duration")
-    seed = check_seed(seed, "--seed")
-    return Experiment(spec, prof, scenario, duration, seed, DT, netem)
-
-
-@dataclass
-class SideSetup:
-    state: object
-    params: SideParams
-
-
-def make_sides(exp: Experiment):
-    """Master and slave kernels' state and parameters for an experiment."""
-    scen = SCENARIOS[exp.scenario]
-    hp = make_human_params(scen)
-    q0 = hp[HP_Q_HOME:HP_Q_HOME + 3].copy()
-    x0 = np.concatenate([q0, np.zeros(3)])
-    out = []
-    for role, plant, ext_kind, ext_p in (
-        (ROLE_MASTER, exp.master_plant, EXT_HUMAN, hp),
-        (ROLE_SLAVE, exp.slave_plant, EXT_WALL if scen == SCENARIO_CONTACT else EXT_NONE,
-         make_wall_params()),
-    ):
-        pp = make_plant_params(plant)
-        cp = resolve_plant_dependent(
-            make_controller_params(exp.controller, role, exp.dt, ext_kind), pp)
-        st = make_side_state(x0, make_force_observer_state(x0, pp))
-        out.append(SideSetup(st, SideParams(cp, pp, pp.copy(), np.asarray(ext_p, float))))
-    return out
-
-
-def netem_params_for(exp: Experiment):
-    """NM_* parameter arrays of the two directions (profile replay when no netem spec)."""
-    if exp.netem is None:
-        p = dlk.make_netem_params()
-    elif isinstance(exp.netem, np.ndarray):
-        p = exp.netem
-    else:
-        p = exp.netem.to_params()
-    return p.copy(), p.copy()
+# the simulator's user API: make an experiment, run it (``sim.make_experiment``,
+# ``sim.run_experiment``); the experiment itself is :mod:`teleop_net.model.experiment`
+__all__ = ["DT", "MAX_RX_PER_TICK", "PACKET_BYTES", "SCENARIOS", "Experiment", "SimResult",
+           "lockstep_chunk", "make_experiment", "make_sides", "netem_params_for",
+           "run_experiment"]
 
 
 @helper
@@ -119,8 +49,7 @@ def _mark_corrupt(rx, n, flags):
             rx[i, PK_SEQ] = math.nan
 
 
-# Ticks per lockstep chunk at most (see _lockstep). 16, 32, 64, 128 and 256 were priced
-# side by side; 64 was the fastest, the others within 2-4 % of it (BENCHMARKS.md).
+# Ticks per lockstep chunk at most (see _lockstep): the fastest size measured (BENCHMARKS.md).
 LOCKSTEP_CHUNK_MAX = 64
 
 
@@ -205,7 +134,7 @@ class SimResult:
 
 def _touched(shape) -> np.ndarray:
     """A float64 array for the kernel to write every element of, its pages already mapped
-    (:func:`teleop_net.observe.pages.mapped`; contents unspecified). Mapped lazily, the pages would
+    (:func:`teleop_net.pages.mapped`; contents unspecified). Mapped lazily, the pages would
     fault inside the loop (BENCHMARKS.md)."""
     return mapped(shape)
 
@@ -213,8 +142,8 @@ def _touched(shape) -> np.ndarray:
 THREAD_MIN_TICKS = 20_000  # runs this long compute the operator reference in a thread
 
 
-def _reference_and_metrics_kernels(scenario: int, n: int, dt: float) -> np.ndarray:
-    q_ref = operator_reference(scenario, n, dt)
+def _reference_and_metrics_kernels(exp: Experiment, n: int, hp: np.ndarray) -> np.ndarray:
+    q_ref = operator_reference_for(exp, n, hp)
     load_metrics_kernels()
     return q_ref
 
@@ -277,8 +206,9 @@ def run_experiment(exp: Experiment) -> SimResult:
     # the operator's reference depends on the scenario and the ticks only: numpy computes
     # it on another core while the kernel runs (both release the GIL), and the metrics'
     # kernels load from the cache meanwhile
-    q_ref = _in_thread(_reference_and_metrics_kernels, SCENARIOS[exp.scenario], n, exp.dt) \
-        if n >= THREAD_MIN_TICKS else operator_reference(SCENARIOS[exp.scenario], n, exp.dt)
+    hp = master.params.ext_p
+    q_ref = _in_thread(_reference_and_metrics_kernels, exp, n, hp) \
+        if n >= THREAD_MIN_TICKS else operator_reference_for(exp, n, hp)
     _lockstep(n, exp.dt, chunk, master.state, master.params, slave.state, slave.params, pt, pT1, pT2,
               fwd, bwd, nm_f, nm_b, rng_f, rng_b, plan_f, plan_b, float(PACKET_BYTES),
               rx_m, rx_s, seq_buf, rel_buf, flag_buf, tx_s, rec_m, rec_s, delays, cursor, tx_hold)

@@ -57,7 +57,7 @@ def _random_profile(draw_knots, duration):
 # every controller x loss x order (5 x 3 x 2 = 30 combinations), 7 derandomized examples of
 # 1.5-6 s each (free or contact) plus one long explicit example per combination: 14 s of
 # contact, past the wall contact at t = 11.3 s where wave-tdpa's uncontrolled side power
-# goes negative (asserting P_side_star >= 0 for it fails there): 240 runs
+# goes negative (asserting P_side >= 0 for it fails there): 240 runs
 PASSIVITY_CTRLS = ("proposed", "proposed,observer=paper", "wave-tdpa", "pd-d", "wave")
 # a 24 s sawtooth of delays: rises slowly, falls at T' = -1.5 .. -4 (faster than real
 # time), 0.1 .. 1.9 s, the two directions out of phase; for the long example
@@ -90,11 +90,13 @@ def test_passivity_invariant_over_random_delay_profiles(ctrl, loss, order, knots
       paper's observers may misjudge the true channel power, but the controllers make
       what they observe non-negative).
     - ``wave-tdpa``: channel passivity controllers only: ``P_chan_star`` and ``E_chan``
-      >= 0 (the channel never creates energy as its observer sees it); no side observer
-      acts (``P_side_star`` = ``P_side``, ``G_side`` = 0), and its sign is not claimed: on
-      the master it goes negative at the wall contact (t = 11.3 s of the contact scenario).
-    - ``pd-d``, ``wave``: no passivity controller: no gain ever acts (``G_chan`` = ``G_side``
-      = 0); the state and torques stay finite (torque saturation, damping).
+      >= 0 (the channel never creates energy as its observer sees it); no side controller
+      acts (``G_side`` = 0; ``P_side_star``, ``E_side`` undefined: NaN), and the sign of its
+      uncontrolled side power is not claimed: on the master it goes negative at the wall
+      contact (t = 11.3 s of the contact scenario).
+    - ``pd-d``, ``wave``: no passivity observer or controller: no gain ever acts (``G_chan``
+      = ``G_side`` = 0; ``P_side``, ``P_side_star`` NaN); the state and torques stay finite
+      (torque saturation, damping).
     """
     check_passivity(ctrl, loss, order, knots, duration, scenario, seed)
 
@@ -112,13 +114,18 @@ def check_passivity(ctrl, loss, order, knots, duration, scenario, seed) -> str:
         assert np.all(np.isfinite(rec[:, R_Q:R_Q + 3])) and np.all(np.isfinite(rec[:, R_TAU:R_TAU + 3]))
         for col in nonneg:
             x = rec[:, col]
+            if col in (R_PSS, R_ES) and not side_pc:
+                # no controlled port: P_side_star and E_side undefined (docs/metrics.md)
+                assert np.all(np.isnan(x))
+                continue
             assert np.all(np.isfinite(x))
             tol = 1e-9 * (1.0 + np.max(np.abs(x)))
             assert x.min() >= -tol, (col, x.min(), int(np.argmin(x)))
-        if name != "proposed":
-            assert np.all(rec[:, R_GS] == 0.0) and np.array_equal(rec[:, R_PSS], rec[:, R_PS])
-        if name in ("pd-d", "wave"):
-            assert np.all(rec[:, R_GC] == 0.0)
+        if name != "proposed":   # no controlled side port: undefined, and no gain acts
+            assert np.all(rec[:, R_GS] == 0.0)
+            assert np.all(np.isnan(rec[:, R_PSS])) and np.all(np.isnan(rec[:, R_ES]))
+        if name in ("pd-d", "wave"):   # no observer, no passivity controller at all
+            assert np.all(rec[:, R_GC] == 0.0) and np.all(np.isnan(rec[:, R_PS]))
     return "accepted"
 
 
@@ -292,7 +299,7 @@ def test_recordings_do_not_depend_on_the_buffers_initial_contents(monkeypatch, f
 
 
 def test_touched_arrays_are_mapped_float64(monkeypatch):
-    from teleop_net.observe import pages
+    from teleop_net import pages
     from teleop_net import sim
     for shape in ((5000, 57), (0, 57), (10, 2)):
         a = sim._touched(shape)
@@ -315,6 +322,7 @@ def test_operator_reference_beside_the_kernel_gives_the_same_metrics(monkeypatch
     def boom(*a):
         raise RuntimeError("reference failed")
 
-    monkeypatch.setattr(sim, "operator_reference", boom)
+    from teleop_net.model import experiment
+    monkeypatch.setattr(experiment, "operator_reference", boom)   # what the thread computes
     with pytest.raises(RuntimeError, match="reference failed"):
         run_experiment(exp)

@@ -11,6 +11,7 @@ import json
 import sys
 
 from ..errors import InputError
+from .output import print_json
 
 
 class _Parser(argparse.ArgumentParser):
@@ -20,34 +21,23 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: {message}\n")
 
 
-def _finite(obj):
-    """NaN/inf -> null, so the output is strict JSON (docs/metrics.md: null = undefined)."""
-    if isinstance(obj, float):
-        return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
-
-
-def _print_json(obj) -> None:
-    from ..observe.recording import json_default
-    obj = json.loads(json.dumps(obj, default=json_default))
-    sys.stdout.write(json.dumps(_finite(obj), allow_nan=False) + "\n")
-
-
 def _add_experiment_flags(p):
     p.add_argument("--controller", default="proposed",
                    help="controller spec name[,k=v...]: proposed, wave-tdpa, pd-d, wave")
     p.add_argument("--profile", default="slow_varying",
                    help="delay profile: a shipped name, a CSV path or a generator spec")
     p.add_argument("--scenario", default="free", choices=None, help="free | contact")
+    p.add_argument("--operator", default=None,
+                   help="operator model: sine[,amp=..,freq=..] | push[,...] | moves[,amp=..,"
+                        "move=..,hold=..] | file:PATH (default: sine for free, push for contact)")
     p.add_argument("--duration", default="20", help="seconds of simulated time")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--netem", default=None, help='netem-style spec, e.g. "delay 10ms 2ms loss 1%%"')
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--out", default=None, help="write a run folder here")
+    p.add_argument("--mcap", nargs="?", const="", default=None, metavar="PATH",
+                   help="also write the recording as MCAP (Foxglove, PlotJuggler): PATH, "
+                        "or recording.mcap in the run folder (docs/recordings.md)")
 
 
 def _duration(s: str) -> float:
@@ -68,19 +58,34 @@ def _netem(spec):
 
 def cmd_sim(args) -> int:
     from ..observe.recording import write_run
-    from ..sim import make_experiment, run_experiment
+    from ..model.experiment import make_experiment
+    from ..sim import run_experiment
     exp = make_experiment(args.controller, args.profile, args.scenario, _duration(args.duration),
-                          args.seed, _netem(args.netem))
+                          args.seed, _netem(args.netem), operator=args.operator)
     res = run_experiment(exp)
     config = {"controller": exp.controller.describe(), "profile": exp.profile.name,
               "profile_source": exp.profile.source, "scenario": exp.scenario,
+              "operator": exp.operator_spec.describe(),
               "duration_s": exp.duration, "seed": exp.seed, "dt_s": exp.dt,
               "netem": args.netem}
+    if args.mcap == "" and not args.out:
+        raise InputError("--mcap", "PATH", "give a file (sim --mcap PATH) or a run folder (--out DIR)")
     if args.out:
         write_run(args.out, "sim", config, res.metrics,
                   {"master": res.rec_m, "slave": res.rec_s}, res.delays, exp.dt)
+    mcap = None
+    if args.mcap is not None:
+        from ..observe.mcap_export import export_run, write_mcap
+        if args.out:       # the folder just written, as `report --mcap` converts it
+            mcap = export_run(args.out, args.mcap or None)
+        else:
+            from ..observe.recording import delays_structured, run_texts
+            mcap = write_mcap(args.mcap, {"master": res.rec_m, "slave": res.rec_s},
+                              delays_structured(res.delays, exp.dt), dt=exp.dt,
+                              **run_texts("sim", config, res.metrics))
     if args.json:
-        _print_json({"config": config, "metrics": res.metrics})
+        print_json({"config": config, "metrics": res.metrics}
+                    | ({"mcap": mcap} if mcap is not None else {}))
     else:
         from rich.console import Console
         from ..model.metrics import headline
@@ -98,9 +103,17 @@ def cmd_paper(args) -> int:
     err = Console(stderr=True)
     # the shipped sweep spec teleop_net/data/paper_sweep.toml, on the sweep machinery
     from ..limits import check_seed
+    from ..paper import check_update_target, gravity_policies, update_file
+    gravity_policies(args.gravity)   # bad input before anything runs
+    if args.update:
+        check_update_target(args.update, args.gravity)
     rows = run_paper(_duration(args.duration), check_seed(args.seed, "--seed"), workers=args.workers,
-                     scheduler=args.scheduler, out=args.out, show_progress=True)
+                     scheduler=args.scheduler, out=args.out, show_progress=True,
+                     gravity=args.gravity)
     md = markdown_table(rows)
+    if args.update:
+        done = update_file(args.update, rows)
+        err.print(f"updated {args.update}: the generated table(s) of gravity {', '.join(done)}")
     if args.out:
         out = Path(args.out)
         (out / "paper.md").write_text(md + "\n")
@@ -113,8 +126,8 @@ def cmd_paper(args) -> int:
                     make_report(r["run_dir"], progress=False)
                     pb.advance(task)
     if args.json:
-        _print_json({"rows": [{k: r[k] for k in ("experiment", "profile", "scenario", "controller",
-                                                  "headline", "metrics")} for r in rows]})
+        print_json({"rows": [{k: r[k] for k in ("experiment", "profile", "scenario", "controller",
+                                                 "gravity", "headline", "metrics")} for r in rows]})
     elif args.markdown:
         print(md)
     else:
@@ -124,7 +137,7 @@ def cmd_paper(args) -> int:
 
 def cmd_sweep(args) -> int:
     """``sweep SPEC.toml`` runs a sweep; ``sweep report RESULTS`` plots one."""
-    from ..sweep import cli_report, cli_run
+    from .sweep import report as cli_report, run as cli_run
     if args.target == "report":
         if not args.results:
             raise InputError("sweep report", "RESULTS", "give a results file or sweep folder")
@@ -134,7 +147,7 @@ def cmd_sweep(args) -> int:
     else:
         summary = cli_run(args)
     if args.json:
-        _print_json(summary)
+        print_json(summary)
     return 0
 
 
@@ -146,7 +159,7 @@ def cmd_profiles(args) -> int:
             st = profile_stats(load_profile(name))
             rows.append({"name": name, **st})
         if args.json:
-            _print_json({"profiles": rows})
+            print_json({"profiles": rows})
         else:
             for r in rows:
                 print(r["name"], {k: (round(v, 4) if isinstance(v, float) else v)
@@ -157,7 +170,7 @@ def cmd_profiles(args) -> int:
         p = profile_from_spec(args.spec)
         st = profile_stats(p)
         if args.json:
-            _print_json({"name": p.name, "source": p.source, **st})
+            print_json({"name": p.name, "source": p.source, **st})
         else:
             print(p.name, p.source, st)
     elif args.action == "generate":
@@ -173,7 +186,7 @@ def cmd_warm(args) -> int:
     from ..runtime.warm import warm
     summary = warm(jobs=args.jobs)
     if args.json:
-        _print_json(summary)
+        print_json(summary)
     else:
         print(f"kernels warm: {summary['compiled']} compiled in {summary['seconds']:.1f} s, "
               f"cache {summary['cache_dir']}", file=sys.stderr)
@@ -194,6 +207,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown")
+    p.add_argument("--gravity", default="on",
+                   help="gravity policy of every controller: on (model-based compensation, the "
+                        "default) | off (none) | both (side by side)")
+    p.add_argument("--update", default=None, metavar="FILE",
+                   help="rewrite FILE's generated tables in place (docs/findings.md: its "
+                        "'<!-- begin generated: ... -->' regions of the policies run)")
     p.add_argument("--out", default=None, help="write paper.md and one run folder per row")
     p.add_argument("--no-figures", action="store_true", help="with --out: skip the report figures")
     p.add_argument("--workers", type=int, default=None,

@@ -17,7 +17,8 @@ def _site(args):
     from .. import config
     site = config.load_site(args.site) if args.site else config.default_site()
     exp = {"controller": getattr(args, "controller", None), "profile": getattr(args, "profile", None),
-           "scenario": getattr(args, "scenario", None), "seed": getattr(args, "seed", None)}
+           "scenario": getattr(args, "scenario", None), "seed": getattr(args, "seed", None),
+           "operator": getattr(args, "operator", None)}
     if getattr(args, "duration", None) is not None:
         try:
             d = float(args.duration)
@@ -35,9 +36,10 @@ def _site(args):
 
 
 def _experiment(site):
-    from ..sim import make_experiment
+    from ..model.experiment import make_experiment
     e = site.experiment
-    return make_experiment(e.controller, e.profile, e.scenario, e.duration_s, e.seed)
+    return make_experiment(e.controller, e.profile, e.scenario, e.duration_s, e.seed,
+                           operator=e.operator)
 
 
 def link_netem(site):
@@ -68,15 +70,16 @@ def cmd_role(args) -> int:
                        watchdog_s=(args.watchdog_ms if args.watchdog_ms is not None else 100.0) * 1e-3)
     summary = run_node(args.command, site, exp, opts)
     if args.json:
-        from .commands import _print_json
-        _print_json(summary)
+        from .output import print_json
+        print_json(summary)
     return 0
 
 
 def bridge_rules(args, site, profile=None):
     """The bridge's rules: each ``--bridge`` (with ``--profile``/``--netem``, or the site's
     profile and ``[link]`` netem), then the site's ``[[bridge]]`` tables; loops refused."""
-    from ..runtime.bridge import BridgeRule, check_rules, parse_rule
+    from ..net.keys import check_rules, parse_rule
+    from ..runtime.bridge import BridgeRule
     from ..model.netem import parse_netem
     from ..model.profiles import profile_from_spec
     rules = []
@@ -106,8 +109,8 @@ def cmd_bridge(args, site, profile=None) -> int:
                          sched_fifo=site.realtime.sched_fifo and not args.no_fifo,
                          priority=min(99, site.realtime.priority + 5))
     if args.json:
-        from .commands import _print_json
-        _print_json(summary)
+        from .output import print_json
+        print_json(summary)
     else:
         for r in summary["rules"]:
             c = r["counters"]
@@ -135,8 +138,8 @@ def cmd_link(args) -> int:
                        t_start_wall=args.t_start_wall)
     summary = run_link(site, prof, netem, int(seed), opts)
     if args.json:
-        from .commands import _print_json
-        _print_json(summary)
+        from .output import print_json
+        print_json(summary)
     return 0
 
 
@@ -160,11 +163,13 @@ def cmd_run(args) -> int:
         raise InputError("--duration", args.duration, "is not a number of seconds") from None
     from ..limits import check_duration
     check_duration(d, "--duration", args.duration)
+    if args.mcap and Path(args.mcap).is_dir():
+        raise InputError("--mcap", args.mcap, "is a folder: give a file path")
     args.dash = not args.no_dash and not args.json and sys.stdout.isatty()
     summary = run_local(args)
     if args.json:
-        from .commands import _print_json
-        _print_json(summary)
+        from .output import print_json
+        print_json(summary)
     else:
         _print_summary(summary)
     return run_exit_status(summary)
@@ -186,8 +191,8 @@ def cmd_calibrate(args) -> int:
     from ..runtime.fidelity import calibrate
     st = calibrate(float(args.seconds), args.spin_us * 1e-6, not args.no_fifo, args.priority)
     if args.json:
-        from .commands import _print_json
-        _print_json(st)
+        from .output import print_json
+        print_json(st)
     else:
         print(f"bare 1 kHz loop, {st['ticks']} ticks: misses {st['misses']} "
               f"({100 * st['miss_frac']:.2f} %), lateness p50 {st['lateness_p50_us']:.0f} us, "
@@ -211,7 +216,7 @@ def _print_summary(s: dict) -> None:
     rows = [
         ("e_ps rms / max [rad] (2nd half)", f"{worst('e_ps_rms_rad_2nd_half')} / {worst('e_ps_max_rad_2nd_half')}"),
         ("e_ts rms [N m] (2nd half)", worst("e_ts_rms_Nm_2nd_half")),
-        ("min observed P* (cm, cs, m, s)", ", ".join(f"{m.get(k, float('nan')):.1e}" for k in
+        ("min observed P* (cm, cs, m, s)", ", ".join(_e1(m.get(k)) for k in
                                                      ("min_P_cm_star", "min_P_cs_star", "min_P_m_star", "min_P_s_star"))),
         ("PC active (cm, cs, m, s)", ", ".join(f"{m.get(k, 0):.2f}" for k in
                                                ("active_frac_cm", "active_frac_cs", "active_frac_m", "active_frac_s"))),
@@ -250,6 +255,13 @@ def _print_summary(s: dict) -> None:
     c.print(t)
 
 
+def _e1(v) -> str:
+    """A power for the summary table: ``-`` where undefined (null/NaN: no controlled port)."""
+    if not isinstance(v, (int, float)) or v != v:
+        return "-"
+    return f"{v:.1e}"
+
+
 def add_commands(sub, add_experiment_flags) -> None:
     for role in ("master", "slave"):
         p = sub.add_parser(role, help=f"run the {role} role (one process, 1 kHz)")
@@ -257,6 +269,7 @@ def add_commands(sub, add_experiment_flags) -> None:
         p.add_argument("--run-id", default=None)
         p.add_argument("--controller", default=None)
         p.add_argument("--scenario", default=None)
+        p.add_argument("--operator", default=None, help="operator model spec (sim --help)")
         p.add_argument("--duration", default=None)
         p.add_argument("--seed", type=int, default=None)
         p.add_argument("--out", default=None, help="recording folder (default runs/<run-id>)")
@@ -287,6 +300,9 @@ def add_commands(sub, add_experiment_flags) -> None:
                         "delayed/a/b); runs until --duration or Ctrl-C, no teleoperation link")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_link)
+
+    from .probe import add_command as add_probe
+    add_probe(sub)
 
     p = sub.add_parser("router", help="a zenoh router (Python session in router mode)")
     p.add_argument("--site", default=None)
@@ -339,6 +355,13 @@ def add_commands(sub, add_experiment_flags) -> None:
     p.add_argument("--runs-dir", default=None, help="where to look without RUN_DIR (default: runs)")
     p.add_argument("--out", default=None, help="where to write (default RUN_DIR/report)")
     p.add_argument("--csv", action="store_true", help="also write master/slave/delays.csv")
+    p.add_argument("--mcap", action="store_true",
+                   help="instead of the figures: convert the folder to MCAP (Foxglove, "
+                        "PlotJuggler), RUN_DIR/recording.mcap or -o PATH")
+    p.add_argument("-o", "--output", default=None, metavar="PATH",
+                   help="with --mcap: the MCAP file to write")
+    p.add_argument("--json", action="store_true",
+                   help="with --mcap: print the export summary as one JSON object")
     p.set_defaults(func=cmd_report)
 
 
@@ -366,8 +389,8 @@ def cmd_dash(args) -> int:
     rep.update(run_id=site.run_id, endpoint=ep, registry=entry.path if entry else None,
                ok=not missing)
     if args.json:
-        from .commands import _print_json
-        _print_json(rep)
+        from .output import print_json
+        print_json(rep)
     else:
         from rich.console import Console
         Console().print(dashboard.render_compact(snap))
@@ -379,6 +402,12 @@ def cmd_dash(args) -> int:
 
 def cmd_report(args) -> int:
     from ..observe.report import make_report
+    if not args.mcap:
+        for flag, given in (("-o/--output", args.output is not None), ("--json", args.json)):
+            if given:
+                raise InputError("report", flag, "only with --mcap")
+    elif args.csv:
+        raise InputError("report", "--csv", "not with --mcap (--mcap writes the MCAP file only)")
     if args.run_dir is None:
         from ..runtime import runs
         d, newer_live = runs.newest_run_dir(args.runs_dir or runs.DEFAULT_RUNS_DIR)
@@ -386,6 +415,15 @@ def cmd_report(args) -> int:
         print(f"report: {d} (the newest run folder with recordings"
               + (f"; still running: {', '.join(e.run_id for e in newer_live)}" if newer_live else "")
               + ")", file=sys.stderr)
+    if args.mcap:
+        from ..observe.mcap_export import export_run
+        summary = export_run(args.run_dir, args.output)
+        if args.json:
+            from .output import print_json
+            print_json(summary)
+        else:
+            print(summary["path"])
+        return 0
     if args.csv:
         from ..observe.recording import export_csv
         for path in export_csv(args.run_dir, args.out):

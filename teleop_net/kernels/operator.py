@@ -1,4 +1,4 @@
-"""Human operator, environment and force observers (model section 2, guided by (14)-(15)).
+"""Human operator and environment (model section 2, guided by (14)-(15)).
 
 External models enter the plant's right-hand side (1)-(2):
 
@@ -12,17 +12,8 @@ External models enter the plant's right-hand side (1)-(2):
   else 0. The wall only pushes: tau_e >= 0.
 * ``EXT_NONE``: free space.
 
-tau_h*, tau_e* are *measured* by a momentum-based disturbance observer (De Luca, Albu-
-Schaeffer, Haddadin, Hirzinger, "Collision detection and safe reaction with the DLR-III
-lightweight manipulator arm", IROS 2006): with p = M(q) q',
-
-    r = K_O (p - p(0) - int_0^t (tau_m + C^T q' - g - F q' - f_c + r) ds),
-
-which gives r' = K_O (tau_ext - r): a first-order low pass of the generalized external
-torque with cutoff K_O (rad/s). The nominal model is the plant's own parameters (ideal
-conditions) unless the caller passes a perturbed set. [choice] The hard-stop torque is not
-part of the motor command, so the observer sees it as external (as a real observer would);
-this only matters while a joint is in its stop.
+tau_h*, tau_e* as the controllers *measure* them come from the momentum-based force
+observer in :mod:`teleop_net.kernels.force_observer`.
 
 All kernels are ``@njit``, allocation-free, clock-free; ``make_*`` helpers (Python) build
 the parameter and state arrays.
@@ -34,19 +25,21 @@ import math
 
 import numpy as np
 
-from teleop_net.jit import model_helper, njit
+from teleop_net.jit import model_helper, model_kernel, njit
+from teleop_net.kernels.fastmath import sincos_shift
 
 # External model kinds.
 EXT_NONE = 0
 EXT_HUMAN = 1
 EXT_WALL = 2
 
-# Human scenarios (HP_SCENARIO).
-SCENARIO_FREE = 0
-SCENARIO_CONTACT = 1
+# Human scenarios (HP_SCENARIO): the kind of the operator's reference q_ref(t).
+SCENARIO_FREE = 0     # operator "sine": smooth multi-joint sinusoids
+SCENARIO_CONTACT = 1  # operator "push": joint 1 pushed past the wall and withdrawn
+OP_TABLE = 2          # operators "moves" and "file:PATH": a knot table (HP_TAB_*)
 
 # Human parameter layout (hp).
-HP_SCENARIO = 0  # SCENARIO_FREE or SCENARIO_CONTACT (stored as float)
+HP_SCENARIO = 0  # SCENARIO_FREE, SCENARIO_CONTACT or OP_TABLE (stored as float)
 HP_KH = 1  # 3: arm stiffness K_h, N m/rad
 HP_BH = 4  # 3: arm damping B_h, N m s/rad
 HP_Q_HOME = 7  # 3: home posture, rad
@@ -59,6 +52,14 @@ HP_T_OFF = 21  # contact: time the operator starts to withdraw, s
 HP_T_MOVE = 22  # contact: duration of the approach and of the withdrawal, s
 HP_Q_PUSH = 23  # contact: joint-1 reference while pushing (beyond the wall), rad
 N_HUMAN_PARAMS = 24
+# A knot table (kind OP_TABLE) follows the fixed part: N knots t_0 < ... < t_{N-1} (s),
+# then q_1, q_2, q_3 at the knots (N each, rad). q_ref holds q(t_0) before t_0 and
+# q(t_{N-1}) after t_{N-1}; between knots it is linear (HP_TAB_SMOOTH = 0, a recorded
+# reference) or a quintic blend with zero velocity and acceleration at the knots (1:
+# point-to-point moves). Built by :func:`make_table_human_params`.
+HP_TAB_N = 24       # number of knots N >= 2
+HP_TAB_SMOOTH = 25  # 1: quintic blend between knots, 0: linear
+HP_TAB = 26         # N knot times, then 3 N knot positions
 
 # Wall (environment) parameter layout (ep).
 EP_Q_WALL = 0  # wall position on joint 1 of the slave, rad
@@ -136,6 +137,43 @@ def make_human_params(
     return hp
 
 
+def make_table_human_params(t, q, smooth: bool, **kw) -> np.ndarray:
+    """Human parameters whose reference is a knot table (kind :data:`OP_TABLE`).
+
+    Parameters
+    ----------
+    t : array, shape (N,)
+        Knot times, s, strictly increasing, N >= 2.
+    q : array, shape (N, 3)
+        Joint angles at the knots, rad.
+    smooth : bool
+        Quintic blend between knots (True) or linear interpolation (False).
+    **kw
+        ``k_h``, ``b_h`` of :func:`make_human_params` (``q_home`` is set to q[0]: the
+        plants start where the reference starts).
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 array of length ``N_HUMAN_PARAMS + 2 + 4 N``.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
+    n = len(t)
+    if n < 2 or q.shape[0] != n or not np.all(np.diff(t) > 0.0):
+        raise ValueError("a knot table needs N >= 2 strictly increasing times and N x 3 angles")
+    base = make_human_params(SCENARIO_FREE, q_home=tuple(q[0]), **kw)
+    hp = np.zeros(HP_TAB + 4 * n)
+    hp[:N_HUMAN_PARAMS] = base
+    hp[HP_SCENARIO] = float(OP_TABLE)
+    hp[HP_TAB_N] = float(n)
+    hp[HP_TAB_SMOOTH] = 1.0 if smooth else 0.0
+    hp[HP_TAB:HP_TAB + n] = t
+    for j in range(3):
+        hp[HP_TAB + n * (1 + j):HP_TAB + n * (2 + j)] = q[:, j]
+    return hp
+
+
 def make_wall_params(q_wall: float = 0.3, k_wall: float = 200.0, d_wall: float = 0.05) -> np.ndarray:
     """Wall parameters (``EP_*`` layout) for the slave's joint 1.
 
@@ -180,10 +218,52 @@ def _smoothstep5(u):
     return s, ds
 
 
+@model_helper
+def _table_interval(t, hp):
+    """The knot interval of the table holding t: (i, u) with t in [t_i, t_{i+1}) and u the
+    fraction of it; i = -1 before the first knot, N - 1 from the last on (u = 0)."""
+    n = int(hp[HP_TAB_N])
+    if t < hp[HP_TAB]:
+        return -1, 0.0
+    if t >= hp[HP_TAB + n - 1]:
+        return n - 1, 0.0
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:  # bisection: t_lo <= t < t_hi
+        mid = (lo + hi) // 2
+        if hp[HP_TAB + mid] <= t:
+            lo = mid
+        else:
+            hi = mid
+    t0 = hp[HP_TAB + lo]
+    return lo, (t - t0) / (hp[HP_TAB + lo + 1] - t0)
+
+
+@model_helper
+def _table_joint(hp, j, i, u):
+    """Angle (rad) and velocity (rad/s) of joint j in knot interval i at fraction u."""
+    n = int(hp[HP_TAB_N])
+    qb = HP_TAB + n * (1 + j)
+    if i < 0:
+        return hp[qb], 0.0
+    if i >= n - 1:
+        return hp[qb + n - 1], 0.0
+    dq = hp[qb + i + 1] - hp[qb + i]
+    span = hp[HP_TAB + i + 1] - hp[HP_TAB + i]
+    if hp[HP_TAB_SMOOTH] > 0.0:
+        s, ds = _smoothstep5(u)
+    else:
+        s, ds = u, 1.0
+    return hp[qb + i] + dq * s, dq * ds / span
+
+
 @njit(_nrt=False)
 def _human_ref_joint(t, hp, j):
     """Reference angle (rad) and velocity (rad/s) of joint j at time t (s)."""
     home = hp[HP_Q_HOME + j]
+    if int(hp[HP_SCENARIO]) == OP_TABLE:
+        i, u = _table_interval(t, hp)
+        return _table_joint(hp, j, i, u)
     if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
         if j != 0:
             return home, 0.0
@@ -231,6 +311,9 @@ def human_reference(t, hp, q_ref_out, qd_ref_out):
 def human_reference_q(t, hp):
     """The reference angles q_ref(t) only (rad), as a tuple: what the plant's RK4 stages
     need (:func:`human_reference` also gives q_ref'); same expressions, no cosines."""
+    if int(hp[HP_SCENARIO]) == OP_TABLE:
+        i, u = _table_interval(t, hp)
+        return _table_joint(hp, 0, i, u)[0], _table_joint(hp, 1, i, u)[0], _table_joint(hp, 2, i, u)[0]
     home0 = hp[HP_Q_HOME]
     home1 = hp[HP_Q_HOME + 1]
     home2 = hp[HP_Q_HOME + 2]
@@ -251,7 +334,7 @@ def human_reference_q(t, hp):
 @model_helper
 def _ref_joint_3sc(home, a, om, ph0, sn, cs, w_a, w_m, w_b, hh, h):
     """home + w amp sin(ph) at ph0, ph0 + om hh, ph0 + om h from sn, cs = sin, cos ph0, the
-    two shifted phases by angle addition (:func:`~teleop_net.kernels.plant.sincos_shift`).
+    two shifted phases by angle addition (:func:`~teleop_net.kernels.fastmath.sincos_shift`).
     Returns the three angles and sin, cos of ph0 + om h."""
     sm, _ = sincos_shift(sn, cs, ph0, om * hh)
     sb, cb = sincos_shift(sn, cs, ph0, om * h)
@@ -287,7 +370,7 @@ def human_reference_q3(t, hh, h, hp):
     (a short series, exact to round-off: 3 libm sincos instead of 9 sin). The phase of the
     printed form is itself rounded (|2 pi f t + phase| ulp, 1.4e-14 rad at t = 60 s), so the
     two forms agree to that round-off (tests/test_operator.py)."""
-    if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
+    if int(hp[HP_SCENARIO]) != SCENARIO_FREE:
         return human_reference_q(t, hp), human_reference_q(t + hh, hp), human_reference_q(t + h, hp)
     w_a, w_m, w_b = _ref_weights3(t, hh, h, hp)
     om0, om1, om2, ph0, ph1, ph2 = _ref_phases(t, hp)
@@ -330,7 +413,7 @@ def human_reference_q3_carry(t, hh, h, hp, c, base):
     phases are the carried ones (to ~1e-14 relative), instead of three libm sincos; every
     :data:`HREF_RESYNC` steps, on any jump in time or change of parameters, and with a
     zeroed ``c``, libm again. Same values as :func:`human_reference_q3` to a few ulp."""
-    if int(hp[HP_SCENARIO]) == SCENARIO_CONTACT:
+    if int(hp[HP_SCENARIO]) != SCENARIO_FREE:
         return human_reference_q3(t, hh, h, hp)
     w_a, w_m, w_b = _ref_weights3(t, hh, h, hp)
     om0, om1, om2, ph0, ph1, ph2 = _ref_phases(t, hp)
@@ -359,6 +442,17 @@ def human_reference_q3_carry(t, hh, h, hp, c, base):
     c[base + HREF_SC + 5] = cb2
     c[base + HREF_N] = n + 1.0 if ok else 1.0
     return (a0, a1, a2), (m0, m1, m2), (b0, b1, b2)
+
+
+@model_kernel
+def table_reference(n, dt, hp, out):
+    """q_ref at the n ticks t = k dt of a knot-table reference (kind :data:`OP_TABLE`) into
+    ``out`` (3, n) [rad]: :func:`human_reference_q`, tick by tick (the metrics' q_ref)."""
+    for k in range(n):
+        q0, q1, q2 = human_reference_q(k * dt, hp)
+        out[0, k] = q0
+        out[1, k] = q1
+        out[2, k] = q2
 
 
 @model_helper
@@ -401,148 +495,3 @@ def external_torque(kind, t, q, qd, ext_p, out):
         out[0] = 0.0
         out[1] = 0.0
         out[2] = 0.0
-
-
-# The observer uses the plant's model kernels; imported after the external models, which
-# the plant module needs, so either module can be imported first.
-from teleop_net.kernels.plant import (  # noqa: E402
-    _model_terms_sc, friction3, plant_coeffs, sincos_shift,
-)
-
-# Force-observer state layout (fo_state).
-FO_I = 0  # 3: p(0) + int (tau_m + beta + r) dt, N m s
-FO_R = 3  # 3: residual r = estimated external torque, N m
-FO_BETA = 6  # 3: beta = C^T q' - g - f at the last sample, N m
-FO_STATE_SIZE = 9
-FO_WORK_SIZE = 27  # M, C, g, f (24) and beta at the new sample (3)
-
-# Default observer gain (cutoff), rad/s: 100 rad/s = 16 Hz; a constant torque is within
-# 5 % after ln(20)/K_O = 30 ms. Tustin discretization: stable for any K_O dt.
-K_O_DEFAULT = 100.0
-
-
-@model_helper
-def _momentum_beta_sc(x, s2, c2, s3, c3, pp):
-    """p = M(q) q' and beta = C(q, q')^T q' - g(q) - f(q'), and the friction f(q'), as three
-    3-tuples, from the sines and cosines of q2, q3 (s2 = sin q[1], ..., as the plant step
-    leaves them).
-
-    The terms of :func:`~teleop_net.kernels.plant.mass_matrix`, ``coriolis_matrix``,
-    ``gravity`` and ``friction`` from one evaluation of the shared model terms (the same
-    products, without the intermediate arrays).
-    """
-    co = plant_coeffs(pp)
-    v0 = x[3]
-    v1 = x[4]
-    v2 = x[5]
-    m11, m23, m2, m3, n, g1, g2 = _model_terms_sc(s2, c2, s3, c3, co)
-    f0, f1, f2 = friction3(v0, v1, v2, pp)
-    # C of coriolis_matrix, row-major c00 .. c22
-    c00 = 0.5 * (m2 * v1 + m3 * v2)
-    c01 = 0.5 * m2 * v0
-    c02 = 0.5 * m3 * v0
-    c10 = -0.5 * m2 * v0
-    c12 = -n * v2
-    c20 = -0.5 * m3 * v0
-    c21 = n * v1
-    p = (m11 * v0 + 0.0 * v1 + 0.0 * v2,
-         0.0 * v0 + co[4] * v1 + m23 * v2,
-         0.0 * v0 + m23 * v1 + co[5] * v2)
-    beta = ((c00 * v0 + c10 * v1 + c20 * v2) - 0.0 - f0,
-            (c01 * v0 + 0.0 * v1 + c21 * v2) - g1 - f1,
-            (c02 * v0 + c12 * v1 + 0.0 * v2) - g2 - f2)
-    return p, beta, (f0, f1, f2)
-
-
-@njit(_nrt=False)
-def _momentum_beta(x, pp, p_out, beta_out, work):
-    """p = M(q) q' and beta = C(q, q')^T q' - g(q) - f(q') into p_out, beta_out (``work``
-    is not used)."""
-    p, beta, _ = _momentum_beta_sc(x, math.sin(x[1]), math.cos(x[1]), math.sin(x[2]),
-                                math.cos(x[2]), pp)
-    for i in range(3):
-        p_out[i] = p[i]
-        beta_out[i] = beta[i]
-
-
-@njit(_nrt=False)
-def force_observer_init(fo_state, x, pp, work):
-    """Reset the observer at state x = [q, q'] (r = 0, integral starts at p(0))."""
-    _momentum_beta(x, pp, fo_state[FO_I:FO_I + 3], fo_state[FO_BETA:FO_BETA + 3], work)
-    for i in range(3):
-        fo_state[FO_R + i] = 0.0
-
-
-def make_force_observer_state(x0, pp) -> np.ndarray:
-    """Allocate and initialise a force-observer state at x0 = [q (rad), q' (rad/s)].
-
-    Returns
-    -------
-    numpy.ndarray
-        float64 array of length :data:`FO_STATE_SIZE`.
-    """
-    fo = np.zeros(FO_STATE_SIZE)
-    force_observer_init(fo, np.ascontiguousarray(x0, dtype=np.float64), pp, np.zeros(FO_WORK_SIZE))
-    return fo
-
-
-def make_force_observer_work() -> np.ndarray:
-    """Allocate the observer scratch array (length :data:`FO_WORK_SIZE`)."""
-    return np.zeros(FO_WORK_SIZE)
-
-
-@njit(_nrt=False)
-def force_observer_step(fo_state, x, tau_motor, pp, dt, K_O, est_out, work):
-    """One tick of the momentum observer; call after the plant tick, with the new state.
-
-    Discretizes r' = K_O (p' - tau_m - beta - r) with the trapezoidal (Tustin) rule:
-    tau_m is exact under the zero-order hold, beta = C^T q' - g - f is averaged over the
-    tick's two end samples, and r is solved implicitly, so the update is stable for any
-    K_O dt > 0.
-
-    Parameters
-    ----------
-    fo_state : ndarray, shape (FO_STATE_SIZE,)
-        Observer state (updated in place).
-    x : ndarray, shape (6,)
-        Plant state at the end of the tick [q (rad), q' (rad/s)].
-    tau_motor : ndarray, shape (3,)
-        Motor torque applied over the tick (after saturation), N m.
-    pp : ndarray, shape (N_PLANT_PARAMS,)
-        Nominal plant parameters.
-    dt : float
-        Tick length, s.
-    K_O : float
-        Observer gain (cutoff), rad/s.
-    est_out : ndarray, shape (3,)
-        Receives the estimated external torque as it enters the right side of (1)-(2)
-        (tau_h* on the master; -tau_e* on the slave: the caller flips the sign), N m.
-    work : ndarray, shape (>= FO_WORK_SIZE,)
-        Scratch (not used since the fused evaluation; kept for the signature).
-    """
-    force_observer_step_sc(fo_state, x, math.sin(x[1]), math.cos(x[1]), math.sin(x[2]),
-                           math.cos(x[2]), tau_motor, pp, dt, K_O, est_out)
-
-
-@model_helper
-def force_observer_step_sc(fo_state, x, s2, c2, s3, c3, tau_motor, pp, dt, K_O, est_out):
-    """:func:`force_observer_step` with the sines and cosines of x[1], x[2] given: the plant
-    step has them at its end state (``plant.PS_END_TRIG`` of its scratch), which is the
-    state the observer samples, so the observer makes no libm sin/cos call of its own.
-    Returns the friction f(q') of ``pp`` at x, which it evaluated (a 3-tuple, N m).
-    """
-    p, beta_new, fric = _momentum_beta_sc(x, s2, c2, s3, c3, pp)
-    half = 0.5 * dt
-    den = 1.0 + K_O * half
-    for i in range(3):
-        base = (
-            fo_state[FO_I + i]
-            + dt * (tau_motor[i] + 0.5 * (fo_state[FO_BETA + i] + beta_new[i]))
-            + half * fo_state[FO_R + i]
-        )
-        r = K_O * (p[i] - base) / den
-        fo_state[FO_I + i] = base + half * r
-        fo_state[FO_R + i] = r
-        fo_state[FO_BETA + i] = beta_new[i]
-        est_out[i] = r
-    return fric

@@ -22,7 +22,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ..jit import kernel, model_helper, model_kernel
+from ..jit import model_helper, model_kernel
 from .fuzzy import fuzzy_output_and_update
 from .layout import (
     CP_A0, CP_AINF, CP_B_IMP, CP_B_WAVE, CP_BETA, CP_CHAN_PC_ON, CP_CONTROLLER, CP_D_PPC,
@@ -31,9 +31,10 @@ from .layout import (
     CP_LEAK, CP_M_IMP, CP_MU, CP_N_SUB, CP_NORM_FLOOR, CP_OBSERVER, CP_PPC_GMAX, CP_PPC_ON, CP_Q_RANGE,
     CP_QD_RANGE, CP_ROLE, CP_SAFE_DAMP, CP_SIDE_PC_ON, CP_THETA_MAX, CP_TORQUE_UNIT,
     CP_WAVE_RATE_GAIN, CP_X_CLIP, CS_E_CHAN, CS_E_SIDE, CS_HAVE_RX, CS_N_CAP, CS_N_CHAN_ACT,
-    CS_N_REJECT, CS_N_SAT, CS_N_SIDE_ACT, CS_N_VIOL, CS_PPC_SIGN, CS_PPC_YHI, CS_PPC_YLO, CS_RATE_EST, CS_RX_Q,
+    CS_N_REJECT, CS_N_SAT, CS_N_SIDE_ACT, CS_N_VIOL, CS_PPC_HIST, CS_PPC_SIGN,
+    CS_PPC_YHI, CS_PPC_YLO, CS_RATE_EST, CS_RX_Q,
     CS_RX_QD, CS_RX_SEQ, CS_RX_TAU, CS_RX_TSEND, CS_RX_WAVE, CS_SAFE, CS_SEQ_TX,
-    CS_TAU_EXT, CS_TAU_PREV, CS_TICK, CTRL_PD_D, CTRL_WAVE, N_CS, N_RULES, OBS_EXACT,
+    CS_TAU_EXT, CS_TAU_PREV, CS_TICK, CTRL_PD_D, CTRL_WAVE, N_CS, PPC_OFF, PPC_SAMPLED, N_RULES, OBS_EXACT,
     PK_Q, PK_QD, PK_SEQ, PK_TAU, PK_TSEND, PK_WAVE, PK_WIDTH, R_A, R_COUT, R_CIN, R_E,
     R_EC, R_ES, R_F, R_GC, R_GS, R_NRX, R_NSAT, R_NVIOL, R_PC, R_PCP, R_PCS, R_PCX, R_PPC,
     R_PS, R_PSS, R_Q, R_QD, R_QR, R_R, R_RR, R_RXAGE, R_RXSEQ, R_SAFE, R_T, R_TAU, R_TEST,
@@ -43,12 +44,14 @@ from .observers import (
     passivity_gain_channel_master, passivity_gain_channel_slave, passivity_gain_master,
     passivity_gain_slave, power_observer_channel_master0, power_observer_channel_slave0,
 )
-from .operator import force_observer_step_sc
+from .force_observer import force_observer_step_sc
 from .plant import (
     PLANT_WORK_SIZE, PS_END_TRIG, PS_FRIC, PS_FRIC_GIVEN, PS_FRIC_V, gravity, plant_step,
     same_friction, saturate_torque,
 )
-from .ppc import performance_bound, ppc_output, ppc_slope_limit
+from .ppc import (
+    performance_bound, ppc_output, ppc_sampled_applied, ppc_sampled_tick, ppc_slope_limit,
+)
 from .wave import decode_master, decode_slave, wave_backward, wave_forward
 
 SideState = namedtuple("SideState", "x fo fo_est cs theta work vec")
@@ -189,14 +192,14 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         r[j] = x[3 + j] + delta * x[j] - ksel * test[j]
 
     A = performance_bound(t, cp[CP_A0], cp[CP_AINF], cp[CP_L_PPC])
-    P_c = 0.0
-    P_c_star = 0.0
-    P_cx = 0.0
-    P_cp = 0.0
-    G_c = 0.0
-    P_s = 0.0
-    P_s_star = 0.0
-    G_s = 0.0
+    P_chan = 0.0
+    P_chan_star = 0.0
+    P_chan_exact = 0.0
+    P_chan_paper = 0.0
+    G_chan = 0.0
+    P_side = math.nan       # no side observer (pd-d, wave): undefined
+    P_side_star = math.nan  # no side passivity controller: undefined (docs/metrics.md)
+    G_side = 0.0
     VI = 0.0
     ch_in = 0.0
     ch_out = 0.0
@@ -212,6 +215,7 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
             send[j] = 0.0
             rr[j] = r[j]
             e[j] = 0.0
+        cs[CS_PPC_HIST] = 0.0   # the sampled PPC restarts its prediction afterwards
     elif ctrl == CTRL_PD_D:
         # PD+d (ref [17]): tau = -K (q - q_r(t-T)) - K_d (qd - s qd_r(t-T)) - B qd,
         # s = sqrt(1 - mu) (0 when mu >= 1); remote values held as received
@@ -294,31 +298,35 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
             acc += acc2[j]
             e[j] = rr[j] - r[j]
         if master:
-            P_cx = P0 - (sq - acc) / (Mi * kB)          # exact, docs/model.md section 5
-            P_cp = P0 - eps * sq / (Mi * kB)            # (41)
+            P_chan_exact = P0 - (sq - acc) / (Mi * kB)          # exact, docs/model.md section 5
+            P_chan_paper = P0 - eps * sq / (Mi * kB)            # (41)
         else:
-            P_cx = P0 - Mi * (sq - acc) / kB
-            P_cp = P0 - Mi * eps * sq / kB              # (42)
-        P_c = P_cx if exact else P_cp
+            P_chan_exact = P0 - Mi * (sq - acc) / kB
+            P_chan_paper = P0 - Mi * eps * sq / kB              # (42)
+        P_chan = P_chan_exact if exact else P_chan_paper
         capped = False
         if cp[CP_CHAN_PC_ON] > 0.0:
             if master:
-                G_c, capped = passivity_gain_channel_master(P_c, VV, floor, cap)   # (47)
-                P_c_star = P_c + G_c * VV
+                G_chan, capped = passivity_gain_channel_master(P_chan, VV, floor, cap)   # (47)
+                P_chan_star = P_chan + G_chan * VV
             else:
-                G_c, capped = passivity_gain_channel_slave(P_c, VV, floor, cap)    # (48)
-                P_c_star = P_c - G_c * VV
+                G_chan, capped = passivity_gain_channel_slave(P_chan, VV, floor, cap)    # (48)
+                P_chan_star = P_chan - G_chan * VV
         else:
-            P_c_star = P_c
+            P_chan_star = P_chan
         if capped:
             cs[CS_N_CAP] += 1.0
-        if G_c != 0.0:
+        if G_chan != 0.0:
             cs[CS_N_CHAN_ACT] += 1.0
 
         # ---- PPC (55)-(56) and fuzzy (57), (61)-(62) ---------------------------------------
-        g_max = cp[CP_PPC_GMAX]
+        # law: PPC_SAMPLED (default), PPC_SLOPE_LIMITED, PPC_PRINTED (the slope-limited
+        # code with g_max = inf, set by controllers.resolve_plant_dependent) or PPC_OFF;
+        # docs/model.md section 7
+        law = int(cp[CP_PPC_ON])
+        g_max = cp[CP_PPC_GMAX]        # inf for PPC_PRINTED (set at the edge)
         H = cp[CP_H_PPC]
-        if cp[CP_PPC_ON] > 0.0 and not math.isinf(g_max):
+        if law != PPC_OFF and law != PPC_SAMPLED and not math.isinf(g_max):
             c = g_max * A * A / cp[CP_D_PPC]
             if c <= (1.0 / H + 1.0) ** 2:      # even the slope at e = 0 is too steep
                 cs[CS_PPC_YLO] = 0.0
@@ -332,56 +340,68 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         for j in range(3):
             if cs[CS_TICK] == 0.0:
                 cs[CS_PPC_SIGN + j] = 1.0 if e[j] >= 0.0 else -1.0
-            if cp[CP_PPC_ON] > 0.0:
+            if law != PPC_OFF and law != PPC_SAMPLED:
                 out, viol = ppc_output(e[j], A, H, cs[CS_PPC_SIGN + j], cp[CP_D_PPC],
                                        cp[CP_X_CLIP], g_max, cs[CS_PPC_YLO], cs[CS_PPC_YHI])
                 ppc[j] = out
-                if viol:
-                    n_viol += 1
             if cp[CP_FUZZY_ON] > 0.0:
                 fz[j] = fuzzy_output_and_update(
                     st.theta[j], x[3 + j], x[j], cp[CP_QD_RANGE], cp[CP_Q_RANGE], -e[j],
                     cp[CP_LAMBDA], cp[CP_LEAK], cp[CP_THETA_MAX], dt)
+        if law == PPC_SAMPLED:
+            gcb = -beta * G_chan if master else beta * G_chan
+            # (its own count of e outside the envelope is not added: the exceedance
+            # block below counts every controller once)
+            ppc_sampled_tick(e, rr, r, fz, gcb, t + dt, A, cp, cs, ppc)
 
         # ---- control law before the side's own passivity controller -----------------------
         # master: tau_pre = beta(r_s(t-T2) - r_m) - beta G_cm r_m + ppc - f^   (59)
         # slave:  tau_pre = beta(r_m(t-T1) - r_s) + beta G_cs r_s + ppc - f^   (60)
         # side observers (49)-(50) with I_in = tau_pre/beta (master) and
         # V_in = tau_pre/beta - 2 V_s (slave): the bare beta-coupling is then passive on
-        # both sides and P_m, P_s watch what PPC + fuzzy inject (docs/model.md).
+        # both sides and P_side (the paper's P_m on the master, P_s on the slave) watches
+        # what PPC + fuzzy inject (docs/model.md).
         RR = 0.0
-        Pside = 0.0
+        P_side_sum = 0.0
         for j in range(3):
             if master:
-                tau[j] = beta * (rr[j] - r[j]) - beta * G_c * r[j] + ppc[j] - fz[j]
+                tau[j] = beta * (rr[j] - r[j]) - beta * G_chan * r[j] + ppc[j] - fz[j]
                 I_in = tau[j] / beta
-                Pside += (-r[j]) * I_in - r[j] * (-rr[j])      # V_ou I_in - V_m I_m
+                P_side_sum += (-r[j]) * I_in - r[j] * (-rr[j])      # V_ou I_in - V_m I_m
             else:
-                tau[j] = beta * (rr[j] - r[j]) + beta * G_c * r[j] + ppc[j] - fz[j]
+                tau[j] = beta * (rr[j] - r[j]) + beta * G_chan * r[j] + ppc[j] - fz[j]
                 V_in = tau[j] / beta - 2.0 * rr[j]
-                Pside += rr[j] * (-r[j]) - V_in * r[j]         # V_s I_s - V_in I_ou
+                P_side_sum += rr[j] * (-r[j]) - V_in * r[j]         # V_s I_s - V_in I_ou
             RR += r[j] * r[j]
-        P_s = Pside
+        P_side = P_side_sum
         if cp[CP_SIDE_PC_ON] > 0.0:
             if master:
-                P_net = P_s - G_c * VV
-                G_s, capped = passivity_gain_master(P_net, RR, floor, cap)          # (53)
-                P_s_star = P_net + G_s * RR
+                P_net = P_side - G_chan * VV
+                G_side, capped = passivity_gain_master(P_net, RR, floor, cap)          # (53)
+                P_side_star = P_net + G_side * RR
             else:
-                P_net = P_s + G_c * VV
-                G_s, capped = passivity_gain_slave(P_net, RR, floor, cap)           # (54)
-                P_s_star = P_net - G_s * RR
+                P_net = P_side + G_chan * VV
+                G_side, capped = passivity_gain_slave(P_net, RR, floor, cap)           # (54)
+                P_side_star = P_net - G_side * RR
             if capped:
                 cs[CS_N_CAP] += 1.0
-            if G_s != 0.0:
+            if G_side != 0.0:
                 cs[CS_N_SIDE_ACT] += 1.0
             for j in range(3):
                 if master:
-                    tau[j] -= beta * G_s * r[j]
+                    tau[j] -= beta * G_side * r[j]
                 else:
-                    tau[j] += beta * G_s * r[j]
-        else:
-            P_s_star = P_s
+                    tau[j] += beta * G_side * r[j]
+
+    # ---- envelope exceedance (26), every controller, against the same A(t) (27) ------------
+    # whether or not a PPC term acts on e: the sign of e(0) picks the asymmetric side
+    H = cp[CP_H_PPC]
+    for j in range(3):
+        if cs[CS_TICK] == 0.0:
+            cs[CS_PPC_SIGN + j] = 1.0 if e[j] >= 0.0 else -1.0
+        y = e[j] / A * cs[CS_PPC_SIGN + j]
+        if not (-H < y < 1.0):
+            n_viol += 1
 
     # ---- torque to the plant ---------------------------------------------------------------
     pp = prm.pp
@@ -393,10 +413,13 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
     for j in range(3):
         tau_nm[j] = unit * tau[j] + grav[j]
     n_sat = saturate_torque(tau_nm, pp, tau_nm)
+    if cp[CP_PPC_ON] == PPC_SAMPLED:
+        ppc_sampled_applied(cs, tau_nm, grav, unit)
     cs[CS_N_SAT] += n_sat
     cs[CS_N_VIOL] += n_viol
-    cs[CS_E_CHAN] += P_c_star * dt
-    cs[CS_E_SIDE] += P_s_star * dt
+    cs[CS_E_CHAN] += P_chan_star * dt
+    if P_side_star == P_side_star:  # a side passivity controller acted on the port this tick
+        cs[CS_E_SIDE] += P_side_star * dt
 
     # recording row: the state at the start of the tick and what the controller did
     rec[R_T] = t
@@ -413,16 +436,16 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         rec[R_F + j] = fz[j]
         rec[R_PPC + j] = ppc[j]
     rec[R_A] = A
-    rec[R_PC] = P_c
-    rec[R_PCS] = P_c_star
-    rec[R_GC] = G_c
-    rec[R_PCX] = P_cx
-    rec[R_PCP] = P_cp
-    rec[R_PS] = P_s
-    rec[R_PSS] = P_s_star
-    rec[R_GS] = G_s
+    rec[R_PC] = P_chan
+    rec[R_PCS] = P_chan_star
+    rec[R_GC] = G_chan
+    rec[R_PCX] = P_chan_exact
+    rec[R_PCP] = P_chan_paper
+    rec[R_PS] = P_side
+    rec[R_PSS] = P_side_star
+    rec[R_GS] = G_side
     rec[R_EC] = cs[CS_E_CHAN]
-    rec[R_ES] = cs[CS_E_SIDE]
+    rec[R_ES] = cs[CS_E_SIDE] if P_side_star == P_side_star else math.nan
     rec[R_VI] = VI
     rec[R_CIN] = ch_in
     rec[R_COUT] = ch_out

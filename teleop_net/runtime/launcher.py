@@ -116,6 +116,8 @@ def _child_cmd(role: str, args, run_id: str, run_dir: Path, site_path: Path,
             cmd.append("--join")
     else:
         cmd += ["--controller", args.controller, "--scenario", args.scenario]
+        if getattr(args, "operator", None):
+            cmd += ["--operator", args.operator]
     if getattr(args, "no_fifo", False):
         cmd.append("--no-fifo")
     if getattr(args, "watchdog_ms", None) is not None and role != "link":
@@ -126,10 +128,11 @@ def _child_cmd(role: str, args, run_id: str, run_dir: Path, site_path: Path,
 def run_local(args) -> dict:
     """Run the distributed job on this host; returns the merged summary."""
     from .. import config
-    from ..sim import make_experiment
+    from ..model.experiment import make_experiment
 
     exp = make_experiment(args.controller, args.profile, args.scenario, float(args.duration),
-                          args.seed)   # validates the experiment before anything starts
+                          args.seed, operator=getattr(args, "operator", None))
+    # (validates the experiment before anything starts)
     if args.netem:
         from ..model.netem import parse_netem
         parse_netem(args.netem, where="--netem")
@@ -140,6 +143,12 @@ def run_local(args) -> dict:
     run_id = args.run_id or new_run_id()
     site = config.load_site(args.site) if args.site else config.default_site()
     site = config.for_local_run(site, run_id)
+    if getattr(args, "operator", None) is None and site.experiment.operator:
+        # the site's operator model: the roles read it from the site; the merge needs it too
+        from dataclasses import replace as _replace
+        from ..model.operators import parse_operator
+        exp = _replace(exp, operator=parse_operator(site.experiment.operator,
+                                                    where="[experiment] operator"))
     # the default one-host topology gets per-run credentials (teleop_net.runtime.credentials):
     # the launcher's session is the router every role logs in to, as itself
     secrets_dir = credentials.make(run_id) if credentials.is_open_local(site) else None
@@ -195,7 +204,8 @@ def _run_local(args, exp, run_id: str, site, hub_role: str) -> dict:
         summary = conduct(site, exp, run_dir, spawn=spawn, procs=procs,
                           dash=getattr(args, "dash", False), netem=args.netem,
                           faults=faults, respawn=respawn, attach=register,
-                          calibration=calibration, role=hub_role)
+                          calibration=calibration, mcap=getattr(args, "mcap", None),
+                          role=hub_role)
         ok = bool(summary.get("ok"))
         return summary
     finally:
@@ -275,7 +285,8 @@ def _inject(faults, procs, events: RunEvents, respawn, stop: threading.Event) ->
 def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = False,
             netem: str | None = None, alive_timeout_s: float = ALIVE_TIMEOUT_S,
             faults=(), respawn=None, attach=None,
-            calibration: dict | None = None, role: str = "dash") -> dict:
+            calibration: dict | None = None, mcap: str | None = None,
+            role: str = "dash") -> dict:
     """Wait for the roles' liveliness, start them together, watch, stop, merge.
 
     With ``procs`` (the launcher's children) the run ends when they have exited; without
@@ -283,9 +294,10 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
     liveliness token is gone after the start. The roles must write into ``run_dir``
     (shared folder) for the merged metrics. ``attach`` (how a client finds the run,
     :func:`attach_info`) goes into the summary as is; a callable giving it is called once
-    this session is open, before any role is spawned (``run`` registers the run there). ``role``: the identity of this
-    session (``dash``; ``router`` when the launcher is the run's hub, as in a secured
-    one-host run).
+    this session is open, before any role is spawned (``run`` registers the run there).
+    ``mcap`` (``run --mcap``): after the merge, write the folder as MCAP there ("":
+    ``run_dir/recording.mcap``). ``role``: the identity of this session (``dash``;
+    ``router`` when the launcher is the run's hub, as in a secured one-host run).
     """
     from ..net import codec, transport
 
@@ -363,8 +375,21 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
                             and "metrics" in summary)
     summary["fidelity"] = verdict(summary.get("roles"), site.realtime, calibration)
     summary["ok"] = summary["completed"] and summary["fidelity"]["faithful"]
+    if mcap is not None:
+        summary["mcap"] = export_mcap(run_dir, mcap or None)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return summary
+
+
+def export_mcap(run_dir: Path, path=None) -> dict:
+    """``run --mcap``: the merged run folder as MCAP (teleop_net.observe.mcap_export); a
+    folder without both recordings (a role failed) gives ``{"error": reason}``."""
+    from ..observe.mcap_export import export_run
+    try:
+        return export_run(run_dir, path)
+    except InputError as err:
+        log("run", f"no MCAP file: {err}")
+        return {"error": str(err)}
 
 
 def timeline(summary: dict) -> list[dict]:
@@ -397,10 +422,10 @@ def timeline(summary: dict) -> list[dict]:
 def merge_run(run_dir: Path, exp, site, netem) -> dict:
     """Per-role summaries and recordings of a run folder -> merged metrics (written too)."""
     from .chunks import merge_chunks
-    from .link import LINK_LOG_DTYPE
-    from ..model.metrics import compute_metrics, operator_reference
+    from ..observe.recording import LINK_LOG_DTYPE
+    from ..model.metrics import compute_metrics
     from ..observe.recording import as_plain, write_run
-    from ..sim import SCENARIOS
+    from ..model.experiment import operator_reference_for
 
     out: dict = {}
     roles = {}
@@ -422,7 +447,7 @@ def merge_run(run_dir: Path, exp, site, netem) -> dict:
         metrics: dict = {}
         if len(recs) == 2:  # metrics over the ticks both sides ran
             n = min(len(recs["master"]), len(recs["slave"]))
-            q_ref = operator_reference(SCENARIOS[exp.scenario], n, exp.dt)
+            q_ref = operator_reference_for(exp, n)
             metrics = compute_metrics(recs["master"][:n], recs["slave"][:n], delays[:n], exp.dt, q_ref)
         for role in ROLES:
             rs = roles.get(role) or {}
@@ -437,7 +462,7 @@ def merge_run(run_dir: Path, exp, site, netem) -> dict:
         if len(recs) == 2:
             out["metrics"] = metrics
         config_d = {"controller": exp.controller.describe(), "profile": exp.profile.name,
-                    "scenario": exp.scenario, "duration_s": exp.duration, "seed": exp.seed,
+                    "scenario": exp.scenario, "operator": exp.operator_spec.describe(), "duration_s": exp.duration, "seed": exp.seed,
                     "netem": netem, "site": site.name, "run_id": site.run_id}
         # every role's recording in full (a role that died early is shorter)
         write_run(run_dir, "run", config_d, metrics, recs, delays, exp.dt)

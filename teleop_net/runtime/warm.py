@@ -171,7 +171,8 @@ class CompileProgress:
 
 
 def _warm_sim() -> None:
-    from ..sim import make_experiment, run_experiment
+    from ..model.experiment import make_experiment
+    from ..sim import run_experiment
     from ..model.netem import parse_netem
     run_experiment(make_experiment("proposed", "constant_200ms", "contact", 0.01))
     # netem's random draws (jitter, loss, duplicate, corrupt, reorder) are their own kernels
@@ -182,7 +183,7 @@ def _warm_sim() -> None:
 
 def _warm_node() -> None:
     from .node import warm_up
-    from ..sim import make_experiment
+    from ..model.experiment import make_experiment
     exp = make_experiment("proposed", "constant_200ms", "contact", 0.01)
     warm_up(0, exp)
     warm_up(1, exp)
@@ -192,15 +193,6 @@ def _warm_link() -> None:
     from .link import warm_policy
     from ..model.profiles import load_profile
     warm_policy(load_profile("constant_200ms"), None, 0)
-
-
-def _warm_profiles() -> None:
-    import numpy as np
-    from ..model.profiles import interp_delay, profile_delay_at
-    t = np.array([0.0, 1.0])
-    d = np.array([0.1, 0.2])
-    interp_delay(t, d, 0.5)
-    profile_delay_at(t, d, 0.5)
 
 
 def _warm_metrics() -> None:
@@ -218,7 +210,7 @@ def _warm_metrics() -> None:
 # machine has 2 cores; the model group is the long one), then this process runs the
 # second group too, loading what the helper cached (or compiling what it did not get to).
 MODEL_STEPS = (("lockstep simulator", _warm_sim), ("real-time node", _warm_node))
-OTHER_STEPS = (("metrics", _warm_metrics), ("link", _warm_link), ("profiles", _warm_profiles))
+OTHER_STEPS = (("metrics", _warm_metrics), ("link", _warm_link))
 STEPS = MODEL_STEPS + OTHER_STEPS
 
 
