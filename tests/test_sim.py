@@ -114,10 +114,6 @@ def check_passivity(ctrl, loss, order, knots, duration, scenario, seed) -> str:
         assert np.all(np.isfinite(rec[:, R_Q:R_Q + 3])) and np.all(np.isfinite(rec[:, R_TAU:R_TAU + 3]))
         for col in nonneg:
             x = rec[:, col]
-            if col in (R_PSS, R_ES) and not side_pc:
-                # no controlled port: P_side_star and E_side undefined (docs/metrics.md)
-                assert np.all(np.isnan(x))
-                continue
             assert np.all(np.isfinite(x))
             tol = 1e-9 * (1.0 + np.max(np.abs(x)))
             assert x.min() >= -tol, (col, x.min(), int(np.argmin(x)))
