@@ -307,8 +307,9 @@ class _V:
     def run_id(self, what, v):
         self.str_(what, v)
         if not _RUN_ID_RE.match(v):
-            self.fail(what, f"{v!r} is not a run name: 1-64 letters, digits, . _ - starting with "
-                            "a letter or digit (it names the run folder and a key expression chunk)")
+            self.fail(what, f"{v!r} is not a run name: 1-64 letters, digits, . _ - starting "
+                            "with a letter or digit (it names the run folder and a key "
+                            "expression chunk)")
         return v
 
     def parsed(self, what, v, parse):
@@ -674,7 +675,8 @@ def _read_password(site: SiteConfig, path: str) -> str:
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(site.source, "auth.password_file", f"{path}: cannot read ({e})") from None
     if not pw or "\n" in pw:
-        raise InputError(site.source, "auth.password_file", f"{path}: expected one line, the password")
+        raise InputError(site.source, "auth.password_file",
+                         f"{path}: expected one line, the password")
     return pw
 
 

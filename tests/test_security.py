@@ -297,7 +297,7 @@ def test_certs_folder_is_ignored_by_git():
     if shutil.which("git") is None or not (REPO / ".git").exists():
         pytest.skip("needs git and a checkout")
     r = subprocess.run(["git", "check-ignore", "-q", "certs/ca.key"], cwd=REPO)
-    assert r.returncode == 0, "certs/ is not in .gitignore: private keys would be offered for commit"
+    assert r.returncode == 0, "certs/ is not in .gitignore: its private keys could be committed"
 
 
 def test_certs_bad_input():

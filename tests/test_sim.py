@@ -111,7 +111,8 @@ def check_passivity(ctrl, loss, order, knots, duration, scenario, seed) -> str:
     nonneg = {"proposed": (R_PCS, R_PSS, R_EC, R_ES), "wave-tdpa": (R_PCS, R_EC)}.get(name, ())
     for rec in (res.rec_m, res.rec_s):
         assert len(rec) == round(duration / 1e-3)
-        assert np.all(np.isfinite(rec[:, R_Q:R_Q + 3])) and np.all(np.isfinite(rec[:, R_TAU:R_TAU + 3]))
+        assert np.all(np.isfinite(rec[:, R_Q:R_Q + 3]))
+        assert np.all(np.isfinite(rec[:, R_TAU:R_TAU + 3]))
         for col in nonneg:
             x = rec[:, col]
             assert np.all(np.isfinite(x))

@@ -172,8 +172,8 @@ def test_run_credentials_are_private_fresh_and_outside_the_run_folder(tmp_path):
 
 # A process on the same host. argv: endpoint, key_base, user ('' = no credential), password,
 # seq0. Opens a zenoh session to the hub (as a peer when it has no credential, as a client
-# logging in otherwise), asks liveliness for '**' and for the run's alive/*, puts 50 forged samples (sequence numbers
-# from seq0) on m2s/rx and m2s/ahead, prints one JSON line.
+# logging in otherwise), asks liveliness for '**' and for the run's alive/*, puts 50
+# forged samples (sequence numbers from seq0) on m2s/rx and m2s/ahead, prints one JSON line.
 STRANGER = r"""
 import json, sys, time
 import zenoh

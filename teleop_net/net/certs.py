@@ -63,7 +63,8 @@ def _private_dir(out: Path) -> None:
         out.mkdir(parents=True, exist_ok=True, mode=0o700)
         os.chmod(out, 0o700)
     except OSError as e:
-        raise InputError("--out", str(out), f"cannot make a private folder ({e.strerror})") from None
+        raise InputError("--out", str(out),
+                         f"cannot make a private folder ({e.strerror})") from None
 
 
 def make_ca(out: Path, *, days: int = 825, cn: str = "teleop-net test CA") -> tuple[Path, Path]:

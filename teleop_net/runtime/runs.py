@@ -15,11 +15,11 @@ roles use; null for the embedded default site), ``run_dir``, ``pid`` and ``pid_s
 (the launcher's process and its start time in clock ticks since boot, from
 ``/proc/<pid>/stat``, so a reused pid is not taken for the launcher), ``started_at`` and
 ``ended_at`` (Unix time, ``ended_at`` null while running), ``ok``, ``by`` (``run`` or
-``conduct``), ``login`` (``{"user": "dash", "password_file": PATH}``: how a client logs in to
-a run with per-run credentials, a path to a 0600 file, never the password; null for a
-site without ``[auth]`` password files). A run is *live* while its entry has no ``ended_at`` and its launcher process
-exists. A launcher killed by SIGKILL leaves an entry without ``ended_at``: its dead pid
-marks it stale.
+``conduct``), ``login`` (``{"user": "dash", "password_file": PATH}``: how a client logs
+in to a run with per-run credentials, a path to a 0600 file, never the password; null for
+a site without ``[auth]`` password files). A run is *live* while its entry has no
+``ended_at`` and its launcher process exists. A launcher killed by SIGKILL leaves an
+entry without ``ended_at``: its dead pid marks it stale.
 
 Nothing here touches zenoh; :func:`site_of` gives the site to open a session with.
 """
@@ -150,7 +150,8 @@ def register(run_dir, site, site_path=None, *, by: str = "run") -> RunEntry:
     from ..config import role_credentials, role_password_file
     user, pw_file = role_credentials(site, "dash")[0], role_password_file(site, "dash")
     login = {"user": user, "password_file": pw_file} if pw_file is not None else None
-    e = RunEntry(login=login, run_id=site.run_id, key_base=f"{site.key_prefix}/{site.run_id}", endpoint=ep,
+    e = RunEntry(login=login, run_id=site.run_id,
+                 key_base=f"{site.key_prefix}/{site.run_id}", endpoint=ep,
                  listen=listen, site=str(Path(site_path).resolve()) if site_path else None,
                  run_dir=str(run_dir.resolve()), pid=os.getpid(), pid_start=_proc_start(os.getpid()),
                  started_at=time.time(), by=by, path=str(run_dir / ENTRY))
