@@ -65,3 +65,22 @@ def netns_teardown(procs, *namespaces) -> None:
             p.kill()
     for ns in namespaces:
         subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+PLANT_OF = {"master": "phantom_omni", "slave": "phantom_desktop"}   # Experiment's defaults
+
+
+def torque_beyond_gravity(rec, role: str, rows):
+    """The recorded torque at ``rows`` minus the gravity compensation g(q) of ``role``'s
+    nominal plant, which every controller applies by default (also in the safe state):
+    what the controller itself commands, shape (n, 3)."""
+    import numpy as np
+    from teleop_net.kernels.plant import gravity
+    from teleop_net.model.robots import make_plant_params
+    pp, g = make_plant_params(PLANT_OF[role]), np.zeros(3)
+    tau = np.stack([rec[f"tau{j}"][rows] for j in range(3)], 1)
+    q = np.stack([rec[f"q{j}"][rows] for j in range(3)], 1)
+    for i in range(len(tau)):
+        gravity(q[i].copy(), pp, g)
+        tau[i] -= g
+    return tau

@@ -32,7 +32,7 @@ from teleop_net.runtime.chunks import CHUNK_TICKS, merge_chunks
 from teleop_net.observe.recording import LINK_LOG_DTYPE
 from teleop_net.observe.recording import read_run
 
-from proc_helpers import run_cli
+from proc_helpers import run_cli, torque_beyond_gravity
 
 pytestmark = pytest.mark.slow
 DUR = 8.0
@@ -237,9 +237,9 @@ async def test_sigkill(tmp_path, role):
         assert abs(t_seen - t_gone) < MARGIN_S, (ep, t_gone)
         k = int(t_seen * 1000)
         assert rec["safe"][k + 1:].all()                   # held to the end
-        tau = np.stack([rec[f"tau{j}"][k + 10:] for j in range(3)], 1)
+        tau = torque_beyond_gravity(rec, side, slice(k + 10, None))
         qd = np.stack([rec[f"qd{j}"][k + 10:] for j in range(3)], 1)
-        assert np.all(tau * qd <= 1e-12)                   # damping only
+        assert np.all(tau * qd <= 1e-12)                   # damping only (beyond gravity)
     if role in ("master", "slave"):
         rec = merge_chunks(run_dir, role)
         _check_recording(rec, complete=False)

@@ -23,7 +23,9 @@ from teleop_net.kernels.layout import R_Q
 from teleop_net.observe.recording import as_plain, read_run
 from teleop_net.sim import make_experiment, run_experiment
 
-from proc_helpers import TN, netns_teardown, netns_unavailable, run_cli, two_host_netns
+from proc_helpers import (
+    TN, netns_teardown, netns_unavailable, run_cli, torque_beyond_gravity, two_host_netns,
+)
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parent.parent
@@ -165,17 +167,10 @@ async def test_killing_the_slave_puts_the_master_in_safe_state(tmp_path):
     assert in_safe.any()
     # safe state: no coupling torque, damping only (the torque beyond gravity compensation,
     # which every controller applies by default, opposes the velocity)
-    from teleop_net.kernels.plant import gravity
-    from teleop_net.model.robots import make_plant_params
     k = np.where(master["t"] >= eps[0]["t_enter_s"])[0][10:]
     assert in_safe[k].all()
-    tau = np.stack([master[f"tau{j}"][k] for j in range(3)], 1)
-    q = np.stack([master[f"q{j}"][k] for j in range(3)], 1)
+    tau = torque_beyond_gravity(master, "master", k)
     qd = np.stack([master[f"qd{j}"][k] for j in range(3)], 1)
-    pp, g = make_plant_params("phantom_omni"), np.zeros(3)
-    for i in range(len(k)):
-        gravity(q[i].copy(), pp, g)
-        tau[i] -= g
     assert np.all(tau * qd <= 1e-12)
     _ = t_kill
 
