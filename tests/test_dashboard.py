@@ -25,7 +25,7 @@ from teleop_net.runtime import link, node
 from teleop_net.observe import dashboard as dash
 from teleop_net.kernels import delayline as dlk
 from teleop_net.kernels.layout import (
-    N_CS, R_A, R_E, R_GC, R_GS, R_NVIOL, R_PC, R_PCS, R_PS, R_PSS, R_RXAGE, R_T, REC_WIDTH,
+    N_CS, R_A, R_E, R_G_CHAN, R_G_SIDE, R_NVIOL, R_P_CHAN, R_P_CHAN_STAR, R_P_SIDE, R_P_SIDE_STAR, R_RXAGE, R_T, REC_WIDTH,
 )
 from teleop_net.model.profiles import load_profile, profile_arrays
 from teleop_net.net.keys import Keys
@@ -39,14 +39,14 @@ def side_rec(n=3000, p_chan=-0.0123, g_chan=0.0, g_side=0.0, e=(0.01, -0.02, 0.0
     """A recording whose last rows carry the given values (the 1 s window of telemetry)."""
     rec = np.zeros((n, REC_WIDTH))
     rec[:, R_T] = np.arange(n) * 1e-3
-    rec[:, R_PC] = np.linspace(0.02, p_chan, n)
-    rec[:, R_PCS] = np.abs(rec[:, R_PC])
-    rec[:, R_PS] = 0.5
-    rec[:, R_PSS] = 0.5
+    rec[:, R_P_CHAN] = np.linspace(0.02, p_chan, n)
+    rec[:, R_P_CHAN_STAR] = np.abs(rec[:, R_P_CHAN])
+    rec[:, R_P_SIDE] = 0.5
+    rec[:, R_P_SIDE_STAR] = 0.5
     rec[:, R_E:R_E + 3] = e
     rec[:, R_A] = A
-    rec[n - 300:, R_GC] = g_chan
-    rec[n - 300:, R_GS] = g_side
+    rec[n - 300:, R_G_CHAN] = g_chan
+    rec[n - 300:, R_G_SIDE] = g_side
     rec[:, R_RXAGE] = 0.2
     return rec
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from teleop_net.model.controllers import controller_values, parse_controller
-from teleop_net.kernels.layout import R_A, R_E, R_ES, R_NVIOL, R_PS, R_PSS, R_T, R_TAU
+from teleop_net.kernels.layout import R_A, R_E, R_E_SIDE, R_NVIOL, R_P_SIDE, R_P_SIDE_STAR, R_T, R_TAU
 from teleop_net.kernels.plant import gravity
 from teleop_net.kernels.ppc import performance_bound
 from teleop_net.model.robots import make_plant_params
@@ -55,11 +55,11 @@ def test_P_side_star_only_where_a_side_controller_acts(runs):
         m = runs[ctrl].metrics
         for rec in (runs[ctrl].rec_m, runs[ctrl].rec_s):
             controlled = ctrl == "proposed"
-            assert np.all(np.isfinite(rec[:, R_PSS])) == controlled
-            assert np.all(np.isnan(rec[:, R_PSS])) != controlled
-            assert np.all(np.isnan(rec[:, R_ES])) != controlled
+            assert np.all(np.isfinite(rec[:, R_P_SIDE_STAR])) == controlled
+            assert np.all(np.isnan(rec[:, R_P_SIDE_STAR])) != controlled
+            assert np.all(np.isnan(rec[:, R_E_SIDE])) != controlled
             observed = ctrl in ("proposed", "wave-tdpa")   # the side observers (49)-(50)
-            assert np.all(np.isfinite(rec[:, R_PS])) == observed
+            assert np.all(np.isfinite(rec[:, R_P_SIDE])) == observed
         for k in ("min_P_m_star", "min_P_s_star", "min_E_m", "min_E_s"):
             assert math.isnan(m[k]) != (ctrl == "proposed"), (ctrl, k)
         for k in ("min_P_m", "min_P_s"):

@@ -9,7 +9,7 @@ import pytest
 
 from teleop_net.model import metrics
 from teleop_net.kernels.layout import (
-    R_COUT, R_CIN, R_E, R_EC, R_ES, R_GC, R_GS, R_NSAT, R_NVIOL, R_PCP, R_PCS, R_PCX, R_PS, R_PSS,
+    R_COUT, R_CIN, R_E, R_E_CHAN, R_E_SIDE, R_G_CHAN, R_G_SIDE, R_NSAT, R_NVIOL, R_P_CHAN_PAPER, R_P_CHAN_STAR, R_P_CHAN_EXACT, R_P_SIDE, R_P_SIDE_STAR,
     R_Q, R_QD, R_QR, R_TAU, R_TEST, R_TEXT, R_TR, R_VI, R_A, R_SAFE, REC_WIDTH,
 )
 from teleop_net.kernels.operator import (
@@ -91,26 +91,26 @@ def ref_compute_metrics(rec_m: np.ndarray, rec_s: np.ndarray, delays: np.ndarray
         else:  # a recording without an envelope (A <= 0 or NaN somewhere)
             out[f"e_over_A_max_{side}"] = math.nan
     # passivity: observed power and cumulative energy after control, per port
-    out["min_P_cm_star"] = _ref_finite_min(m[:, R_PCS])
-    out["min_P_cs_star"] = _ref_finite_min(s[:, R_PCS])
-    out["min_P_m_star"] = _ref_finite_min(m[:, R_PSS])
-    out["min_P_s_star"] = _ref_finite_min(s[:, R_PSS])
-    out["min_P_m"] = _ref_finite_min(m[:, R_PS])
-    out["min_P_s"] = _ref_finite_min(s[:, R_PS])
-    out["min_E_cm"] = _ref_finite_min(m[:, R_EC])
-    out["min_E_cs"] = _ref_finite_min(s[:, R_EC])
-    out["min_E_m"] = _ref_finite_min(m[:, R_ES])
-    out["min_E_s"] = _ref_finite_min(s[:, R_ES])
-    out["active_frac_cm"] = float(np.mean(m[:, R_GC] != 0.0)) if n else 0.0
-    out["active_frac_cs"] = float(np.mean(s[:, R_GC] != 0.0)) if n else 0.0
-    out["active_frac_m"] = float(np.mean(m[:, R_GS] != 0.0)) if n else 0.0
-    out["active_frac_s"] = float(np.mean(s[:, R_GS] != 0.0)) if n else 0.0
+    out["min_P_cm_star"] = _ref_finite_min(m[:, R_P_CHAN_STAR])
+    out["min_P_cs_star"] = _ref_finite_min(s[:, R_P_CHAN_STAR])
+    out["min_P_m_star"] = _ref_finite_min(m[:, R_P_SIDE_STAR])
+    out["min_P_s_star"] = _ref_finite_min(s[:, R_P_SIDE_STAR])
+    out["min_P_m"] = _ref_finite_min(m[:, R_P_SIDE])
+    out["min_P_s"] = _ref_finite_min(s[:, R_P_SIDE])
+    out["min_E_cm"] = _ref_finite_min(m[:, R_E_CHAN])
+    out["min_E_cs"] = _ref_finite_min(s[:, R_E_CHAN])
+    out["min_E_m"] = _ref_finite_min(m[:, R_E_SIDE])
+    out["min_E_s"] = _ref_finite_min(s[:, R_E_SIDE])
+    out["active_frac_cm"] = float(np.mean(m[:, R_G_CHAN] != 0.0)) if n else 0.0
+    out["active_frac_cs"] = float(np.mean(s[:, R_G_CHAN] != 0.0)) if n else 0.0
+    out["active_frac_m"] = float(np.mean(m[:, R_G_SIDE] != 0.0)) if n else 0.0
+    out["active_frac_s"] = float(np.mean(s[:, R_G_SIDE] != 0.0)) if n else 0.0
     # channel energy audit: P_com - (P_cm* + P_cs* + dE/dt), exact and paper observers
     p_com = m[:, R_VI] - s[:, R_VI]
     dE = m[:, R_CIN] - m[:, R_COUT] + s[:, R_CIN] - s[:, R_COUT]
     scale = max(float(np.max(np.abs(p_com))) if n else 0.0, 1e-300)
-    out["audit_residual_exact"] = float(np.max(np.abs(p_com - m[:, R_PCX] - s[:, R_PCX] - dE))) if n else 0.0
-    out["audit_residual_paper"] = float(np.max(np.abs(p_com - m[:, R_PCP] - s[:, R_PCP] - dE))) if n else 0.0
+    out["audit_residual_exact"] = float(np.max(np.abs(p_com - m[:, R_P_CHAN_EXACT] - s[:, R_P_CHAN_EXACT] - dE))) if n else 0.0
+    out["audit_residual_paper"] = float(np.max(np.abs(p_com - m[:, R_P_CHAN_PAPER] - s[:, R_P_CHAN_PAPER] - dE))) if n else 0.0
     out["audit_scale"] = scale
     out["channel_energy_min"] = float(np.min(np.cumsum(dE) * dt)) if n else 0.0
     # actuator health: saturation, chatter (tick-to-tick torque change), speed
@@ -273,8 +273,8 @@ def _synthetic(n, seed=0):
         r[:, R_A] = rng.uniform(0.1, 2.0, n)
         r[:, R_NVIOL] = rng.integers(0, 4, n)
         r[:, R_NSAT] = rng.integers(0, 4, n)
-        r[:, R_GC] = np.where(rng.random(n) < 0.3, rng.standard_normal(n), 0.0)
-        r[:, R_GS] = np.where(rng.random(n) < 0.2, rng.standard_normal(n), 0.0)
+        r[:, R_G_CHAN] = np.where(rng.random(n) < 0.3, rng.standard_normal(n), 0.0)
+        r[:, R_G_SIDE] = np.where(rng.random(n) < 0.2, rng.standard_normal(n), 0.0)
         r[:, R_SAFE] = rng.integers(0, 2, n)
         r[:, R_TEXT] = rng.uniform(-0.01, 0.02, n)
         r[:, R_TAU:R_TAU + 3] = np.round(r[:, R_TAU:R_TAU + 3], 1)  # ties for the percentile
@@ -308,9 +308,9 @@ def test_non_finite_values_are_handled_like_before(rows):
         m[100, R_QR + 1] = np.nan          # e_pm row left out of its statistics
         s[5000, R_TEST] = np.inf           # e_ts row left out
         s[7000:7010, R_QR:R_QR + 3] = np.nan  # e_ps rows, in the second half
-        m[200, R_PCS] = -np.inf            # finite minima skip +-inf and NaN
-        s[300:400, R_ES] = np.nan
-        m[50, R_EC] = np.inf
+        m[200, R_P_CHAN_STAR] = -np.inf            # finite minima skip +-inf and NaN
+        s[300:400, R_E_SIDE] = np.nan
+        m[50, R_E_CHAN] = np.inf
         m[10, R_E] = np.nan                # nanmax of |e|/A
         got = _both(m, s, d, q, rows)
         assert got["finite"]

@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, example, given, settings, strategies as st
 from teleop_net.model import profiles
 from teleop_net.kernels import delayline as dlk
 from teleop_net.kernels.layout import (
-    PK_WIDTH, R_E, R_GC, R_GS, R_NRX, R_PCS, R_PS, R_PSS, R_EC, R_ES, R_Q, R_R, R_RR,
+    PK_WIDTH, R_E, R_G_CHAN, R_G_SIDE, R_NRX, R_P_CHAN_STAR, R_P_SIDE, R_P_SIDE_STAR, R_E_CHAN, R_E_SIDE, R_Q, R_R, R_RR,
     R_RXSEQ, R_TAU, REC_WIDTH,
 )
 from teleop_net.sim import Experiment, make_experiment, run_experiment
@@ -108,7 +108,7 @@ def check_passivity(ctrl, loss, order, knots, duration, scenario, seed) -> str:
     nm = dlk.make_netem_params(loss=loss, order=order, dup=0.05)
     res = run_experiment(_exp(ctrl, prof, scenario, duration=duration, seed=seed, netem=nm))
     name = ctrl.split(",")[0]
-    nonneg = {"proposed": (R_PCS, R_PSS, R_EC, R_ES), "wave-tdpa": (R_PCS, R_EC)}.get(name, ())
+    nonneg = {"proposed": (R_P_CHAN_STAR, R_P_SIDE_STAR, R_E_CHAN, R_E_SIDE), "wave-tdpa": (R_P_CHAN_STAR, R_E_CHAN)}.get(name, ())
     for rec in (res.rec_m, res.rec_s):
         assert len(rec) == round(duration / 1e-3)
         assert np.all(np.isfinite(rec[:, R_Q:R_Q + 3]))
@@ -119,10 +119,10 @@ def check_passivity(ctrl, loss, order, knots, duration, scenario, seed) -> str:
             tol = 1e-9 * (1.0 + np.max(np.abs(x)))
             assert x.min() >= -tol, (col, x.min(), int(np.argmin(x)))
         if name != "proposed":   # no controlled side port: undefined, and no gain acts
-            assert np.all(rec[:, R_GS] == 0.0)
-            assert np.all(np.isnan(rec[:, R_PSS])) and np.all(np.isnan(rec[:, R_ES]))
+            assert np.all(rec[:, R_G_SIDE] == 0.0)
+            assert np.all(np.isnan(rec[:, R_P_SIDE_STAR])) and np.all(np.isnan(rec[:, R_E_SIDE]))
         if name in ("pd-d", "wave"):   # no observer, no passivity controller at all
-            assert np.all(rec[:, R_GC] == 0.0) and np.all(np.isnan(rec[:, R_PS]))
+            assert np.all(rec[:, R_G_CHAN] == 0.0) and np.all(np.isnan(rec[:, R_P_SIDE]))
     return "accepted"
 
 

@@ -36,8 +36,8 @@ from .layout import (
     CS_RX_QD, CS_RX_SEQ, CS_RX_TAU, CS_RX_TSEND, CS_RX_WAVE, CS_SAFE, CS_SEQ_TX,
     CS_TAU_EXT, CS_TAU_PREV, CS_TICK, CTRL_PD_D, CTRL_WAVE, N_CS, PPC_OFF, PPC_SAMPLED, N_RULES, OBS_EXACT,
     PK_Q, PK_QD, PK_SEQ, PK_TAU, PK_TSEND, PK_WAVE, PK_WIDTH, R_A, R_COUT, R_CIN, R_E,
-    R_EC, R_ES, R_F, R_GC, R_GS, R_NRX, R_NSAT, R_NVIOL, R_PC, R_PCP, R_PCS, R_PCX, R_PPC,
-    R_PS, R_PSS, R_Q, R_QD, R_QR, R_R, R_RR, R_RXAGE, R_RXSEQ, R_SAFE, R_T, R_TAU, R_TEST,
+    R_E_CHAN, R_E_SIDE, R_F, R_G_CHAN, R_G_SIDE, R_NRX, R_NSAT, R_NVIOL, R_P_CHAN, R_P_CHAN_PAPER, R_P_CHAN_STAR, R_P_CHAN_EXACT, R_PPC,
+    R_P_SIDE, R_P_SIDE_STAR, R_Q, R_QD, R_QR, R_R, R_RR, R_RXAGE, R_RXSEQ, R_SAFE, R_T, R_TAU, R_TEST,
     R_TEXT, R_TR, R_VI, ROLE_MASTER,
 )
 from .observers import (
@@ -436,16 +436,16 @@ def side_tick(t, st, prm, rx, n_rx, tx, rec):
         rec[R_F + j] = fz[j]
         rec[R_PPC + j] = ppc[j]
     rec[R_A] = A
-    rec[R_PC] = P_chan
-    rec[R_PCS] = P_chan_star
-    rec[R_GC] = G_chan
-    rec[R_PCX] = P_chan_exact
-    rec[R_PCP] = P_chan_paper
-    rec[R_PS] = P_side
-    rec[R_PSS] = P_side_star
-    rec[R_GS] = G_side
-    rec[R_EC] = cs[CS_E_CHAN]
-    rec[R_ES] = cs[CS_E_SIDE] if P_side_star == P_side_star else math.nan
+    rec[R_P_CHAN] = P_chan
+    rec[R_P_CHAN_STAR] = P_chan_star
+    rec[R_G_CHAN] = G_chan
+    rec[R_P_CHAN_EXACT] = P_chan_exact
+    rec[R_P_CHAN_PAPER] = P_chan_paper
+    rec[R_P_SIDE] = P_side
+    rec[R_P_SIDE_STAR] = P_side_star
+    rec[R_G_SIDE] = G_side
+    rec[R_E_CHAN] = cs[CS_E_CHAN]
+    rec[R_E_SIDE] = cs[CS_E_SIDE] if P_side_star == P_side_star else math.nan
     rec[R_VI] = VI
     rec[R_CIN] = ch_in
     rec[R_COUT] = ch_out

@@ -22,8 +22,8 @@ import numpy as np
 from ..jit import helper, kernel, njit
 from ..pages import mapped
 from .layout import (
-    R_A, R_CIN, R_COUT, R_E, R_EC, R_ES, R_GC, R_GS, R_NSAT, R_NVIOL, R_PCP, R_PCS, R_PCX,
-    R_PS, R_PSS, R_Q, R_QD, R_QR, R_SAFE, R_TAU, R_TEST, R_TEXT, R_TR, R_VI,
+    R_A, R_CIN, R_COUT, R_E, R_E_CHAN, R_E_SIDE, R_G_CHAN, R_G_SIDE, R_NSAT, R_NVIOL, R_P_CHAN_PAPER, R_P_CHAN_STAR, R_P_CHAN_EXACT,
+    R_P_SIDE, R_P_SIDE_STAR, R_Q, R_QD, R_QR, R_SAFE, R_TAU, R_TEST, R_TEXT, R_TR, R_VI,
 )
 
 N_ERR = 12  # e_ps, e_pm, e_tm, e_ts (3 joints each), then q_ref - q_m (3) in the sums
@@ -133,14 +133,14 @@ def _side_row(r, i, sd, dtau):
             sd[S_E_OVER_A] = v
         else:
             sd[S_A_POS] = 0.0
-    sd[S_MIN_PCS] = _finite_min(sd[S_MIN_PCS], r[i, R_PCS])
-    sd[S_MIN_PSS] = _finite_min(sd[S_MIN_PSS], r[i, R_PSS])
-    sd[S_MIN_PS] = _finite_min(sd[S_MIN_PS], r[i, R_PS])
-    sd[S_MIN_EC] = _finite_min(sd[S_MIN_EC], r[i, R_EC])
-    sd[S_MIN_ES] = _finite_min(sd[S_MIN_ES], r[i, R_ES])
-    if r[i, R_GC] != 0.0:
+    sd[S_MIN_PCS] = _finite_min(sd[S_MIN_PCS], r[i, R_P_CHAN_STAR])
+    sd[S_MIN_PSS] = _finite_min(sd[S_MIN_PSS], r[i, R_P_SIDE_STAR])
+    sd[S_MIN_PS] = _finite_min(sd[S_MIN_PS], r[i, R_P_SIDE])
+    sd[S_MIN_EC] = _finite_min(sd[S_MIN_EC], r[i, R_E_CHAN])
+    sd[S_MIN_ES] = _finite_min(sd[S_MIN_ES], r[i, R_E_SIDE])
+    if r[i, R_G_CHAN] != 0.0:
         sd[S_N_GC] += 1.0
-    if r[i, R_GS] != 0.0:
+    if r[i, R_G_SIDE] != 0.0:
         sd[S_N_GS] += 1.0
     if r[i, R_SAFE] > 0.0:
         sd[S_N_SAFE] += 1.0
@@ -231,8 +231,8 @@ def rec_stats(m, s, qr, has_qr, dt, thr, sq_all, sq_half, mx_all, mx_half, cnt_a
         dE = m[i, R_CIN] - m[i, R_COUT]
         dE += s[i, R_CIN]
         dE -= s[i, R_COUT]
-        res_x = _nan_max(res_x, abs(p_com - m[i, R_PCX] - s[i, R_PCX] - dE))
-        res_p = _nan_max(res_p, abs(p_com - m[i, R_PCP] - s[i, R_PCP] - dE))
+        res_x = _nan_max(res_x, abs(p_com - m[i, R_P_CHAN_EXACT] - s[i, R_P_CHAN_EXACT] - dE))
+        res_p = _nan_max(res_p, abs(p_com - m[i, R_P_CHAN_PAPER] - s[i, R_P_CHAN_PAPER] - dE))
         p_scale = _nan_max(p_scale, abs(p_com))
         e_cum = dE if i == 0 else e_cum + dE  # np.cumsum
         e_min = _nan_min(e_min, e_cum * dt)

@@ -30,7 +30,7 @@ from ..net import codec
 from .chunks import CHUNK_TICKS, ChunkWriter, merge_chunks
 from ..kernels.layout import (
     CS_N_CAP, CS_N_CHAN_ACT, CS_N_REJECT, CS_N_SAT, CS_N_SIDE_ACT, CS_N_VIOL, CS_SAFE,
-    PK_WIDTH, R_A, R_E, R_EC, R_NVIOL, R_ES, R_GC, R_GS, R_PC, R_PCS, R_PS, R_PSS, R_Q, R_RXAGE,
+    PK_WIDTH, R_A, R_E, R_E_CHAN, R_NVIOL, R_E_SIDE, R_G_CHAN, R_G_SIDE, R_P_CHAN, R_P_CHAN_STAR, R_P_SIDE, R_P_SIDE_STAR, R_Q, R_RXAGE,
     R_TEST, R_TEXT, R_TAU, REC_WIDTH, ROLE_MASTER, ROLE_SLAVE,
 )
 from ..kernels.side import side_tick
@@ -323,13 +323,13 @@ def _telemetry(role, k, t, rec, cs, loop, rejects, live, peer, safe, reason, hol
         "q": row[R_Q:R_Q + 3].tolist(), "e": row[R_E:R_E + 3].tolist(), "A": row[R_A],
         "tau": row[R_TAU:R_TAU + 3].tolist(), "text": row[R_TEXT:R_TEXT + 3].tolist(),
         "test": row[R_TEST:R_TEST + 3].tolist(),
-        "P_chan": row[R_PC], "P_chan_star": row[R_PCS], "G_chan": row[R_GC],
-        "P_side": row[R_PS], "P_side_star": row[R_PSS], "G_side": row[R_GS],
-        "E_chan": row[R_EC], "E_side": row[R_ES],
-        "act_chan_1s": float(np.mean(win[:, R_GC] != 0.0)),
-        "act_side_1s": float(np.mean(win[:, R_GS] != 0.0)),
-        "G_chan_max_1s": float(np.max(np.abs(win[:, R_GC]))),
-        "G_side_max_1s": float(np.max(np.abs(win[:, R_GS]))),
+        "P_chan": row[R_P_CHAN], "P_chan_star": row[R_P_CHAN_STAR], "G_chan": row[R_G_CHAN],
+        "P_side": row[R_P_SIDE], "P_side_star": row[R_P_SIDE_STAR], "G_side": row[R_G_SIDE],
+        "E_chan": row[R_E_CHAN], "E_side": row[R_E_SIDE],
+        "act_chan_1s": float(np.mean(win[:, R_G_CHAN] != 0.0)),
+        "act_side_1s": float(np.mean(win[:, R_G_SIDE] != 0.0)),
+        "G_chan_max_1s": float(np.max(np.abs(win[:, R_G_CHAN]))),
+        "G_side_max_1s": float(np.max(np.abs(win[:, R_G_SIDE]))),
         "viol_1s": int(np.sum(win[:, R_NVIOL])),
         "rx_age": float(row[R_RXAGE]) if np.isfinite(row[R_RXAGE]) else -1.0,
         "late_p50_us": float(np.percentile(recent, 50) / 1e3) if len(recent) else 0.0,
