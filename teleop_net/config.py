@@ -622,11 +622,12 @@ def default_site() -> SiteConfig:
     return parse_site(ref.read_text(encoding="utf-8"), f"<package>/data/{DEFAULT_SITE_RESOURCE}")
 
 
-def _deep_merge(base: dict, extra: dict) -> dict:
+def deep_merge(base: dict, extra: dict) -> dict:
+    """``extra`` merged into a copy of ``base``, tables recursively (``[zenoh.raw]``)."""
     out = dict(base)
     for k, val in extra.items():
         if isinstance(val, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], val)
+            out[k] = deep_merge(out[k], val)
         else:
             out[k] = copy.deepcopy(val)
     return out
@@ -666,18 +667,6 @@ def role_password_file(site: SiteConfig, role: str) -> str | None:
         return None
     r = getattr(site.roles, role).auth or RoleAuth()
     return None if r.password is not None else _fill(a.password_file, role)
-
-
-def _read_password(site: SiteConfig, path: str) -> str:
-    try:
-        with open(path, encoding="utf-8") as f:
-            pw = f.read().rstrip("\r\n")
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(site.source, "auth.password_file", f"{path}: cannot read ({e})") from None
-    if not pw or "\n" in pw:
-        raise InputError(site.source, "auth.password_file",
-                         f"{path}: expected one line, the password")
-    return pw
 
 
 def accepts_connections(site: SiteConfig, role: str) -> bool:
@@ -726,59 +715,6 @@ def check_files(site: SiteConfig, role: str) -> None:
             raise InputError(site.source, what, f"{path}: cannot read ({e.strerror})") from None
 
 
-def _security_dict(site: SiteConfig, role: str, mode: str) -> dict:
-    out: dict = {}
-    t = site.tls
-    if t is not None:
-        cert, key = role_tls(site, role)
-        tls = {"root_ca_certificate": t.root_ca, "enable_mtls": t.mtls,
-               "verify_name_on_connect": t.verify_name_on_connect}
-        if cert is not None and key is not None:
-            tls.update(listen_certificate=cert, listen_private_key=key)
-            if t.mtls:
-                tls.update(connect_certificate=cert, connect_private_key=key)
-        out["transport"] = {"link": {"tls": tls}}
-    a = site.auth
-    if a is not None:
-        user, pw = role_credentials(site, role)
-        pw_file = role_password_file(site, role)
-        if pw is None and pw_file is not None:
-            pw = _read_password(site, pw_file)
-        dictionary = a.dictionary_file if mode != "client" else None   # clients: own login only
-        usrpwd = {k: val for k, val in (("user", user), ("password", pw),
-                                        ("dictionary_file", dictionary)) if val is not None}
-        if usrpwd:
-            out.setdefault("transport", {})["auth"] = {"usrpwd": usrpwd}
-    if site.acl.enabled and (mode == "router" or (t is not None and t.mtls)):
-        # usrpwd identities are only known to the side that accepts a connection (the
-        # connecting side authenticates, the acceptor does not): without mTLS, only a
-        # router (which every client connects to) can enforce the policy.
-        from .net.acl import acl_policy, load_policy_file
-        out["access_control"] = (load_policy_file(site.acl.policy_file, where=site.source)
-                                 if site.acl.policy_file else acl_policy(site))
-    return out
-
-
-def zenoh_config_dict(site: SiteConfig, role: str) -> dict:
-    """The zenoh config of ``role``'s session as a dict (see :func:`zenoh_config_json`):
-    mode, endpoints, scouting, then ``transport.link.tls`` ([tls]), ``transport.auth.usrpwd``
-    ([auth]) and ``access_control`` ([acl]), then ``[zenoh.raw]`` deep-merged last."""
-    mode, listen, connect = site.role(role)
-    base = {
-        "mode": mode,
-        "listen": {"endpoints": list(listen)},
-        "connect": {"endpoints": list(connect)},
-        "scouting": {"multicast": {"enabled": site.zenoh.multicast_scouting}},
-    }
-    base = _deep_merge(base, _security_dict(site, role, mode))
-    return _deep_merge(base, site.zenoh.raw)
-
-
-def zenoh_config_json(site: SiteConfig, role: str) -> str:
-    """JSON (valid JSON5) for ``zenoh.Config.from_json5``: mode, endpoints, scouting, raw."""
-    return json.dumps(zenoh_config_dict(site, role), indent=1, sort_keys=True)
-
-
 _TOP_TABLES = {"zenoh": ZenohConf, "roles": RolesConf, "experiment": ExperimentConf,
                "link": LinkConf, "realtime": RealtimeConf, "tls": TlsConf, "auth": AuthConf,
                "acl": AclConf}
@@ -798,7 +734,7 @@ def with_overrides(site: SiteConfig, *, where: str = "command line", **kw: Any) 
         if dataclasses.is_dataclass(val):
             val = _to_dict(val)
         if k in _TOP_TABLES and isinstance(val, dict):
-            d[k] = _deep_merge(d.get(k, {}), val)
+            d[k] = deep_merge(d.get(k, {}), val)
         else:
             d[k] = val
     out = _site_from_dict(d, where)

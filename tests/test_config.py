@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from teleop_net.config import (ROLES, SiteConfig, default_site, load_site, parse_site,
-                               with_overrides, zenoh_config_dict, zenoh_config_json)
+                               with_overrides)
+from teleop_net.net.zenoh_config import zenoh_config_dict, zenoh_config_json
 from teleop_net.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from teleop_net.net import zenoh_config
 from teleop_net import config
 from teleop_net.errors import InputError
 
@@ -169,14 +170,14 @@ def test_custom_policy_file_is_used(tmp_path):
                  '[acl]\nenabled = true\npolicy_file = "pol.json5"\n'
                  '[zenoh]\nmode = "client"\n[roles.router]\nmode = "router"\n')
     site = config.load_site(p)
-    d = config.zenoh_config_dict(site, "router")
+    d = zenoh_config.zenoh_config_dict(site, "router")
     assert d["access_control"]["default_permission"] == "allow"
     assert d["access_control"]["enabled"] is True
     assert d["transport"]["auth"]["usrpwd"] == {"user": "router", "password": "pw-router",
                                                 "dictionary_file": str(tmp_path / "users.txt")}
     # usrpwd identities are known to the accepting side only: without mTLS only a router
     # session enforces the policy (peers/clients get none), and a client gets no dictionary
-    d = config.zenoh_config_dict(site, "slave")
+    d = zenoh_config.zenoh_config_dict(site, "slave")
     assert "access_control" not in d
     assert d["transport"]["auth"]["usrpwd"] == {"user": "slave", "password": "pw-slave"}
 
@@ -186,17 +187,17 @@ def test_zenoh_tls_mapping_and_roundtrip(tmp_path, certs_dir):
     site = config.parse_site(TLS_SITE + '[roles.link.tls]\ncert = "c/intruder.crt"\n'
                              'key = "c/intruder.key"\n', base=certs_dir)
     c = str(certs_dir / "c")
-    d = config.zenoh_config_dict(site, "slave")
+    d = zenoh_config.zenoh_config_dict(site, "slave")
     assert d["transport"]["link"]["tls"] == {
         "root_ca_certificate": f"{c}/ca.crt", "enable_mtls": True,
         "verify_name_on_connect": True,
         "listen_certificate": f"{c}/slave.crt", "listen_private_key": f"{c}/slave.key",
         "connect_certificate": f"{c}/slave.crt", "connect_private_key": f"{c}/slave.key"}
-    assert config.zenoh_config_dict(site, "link")["transport"]["link"]["tls"][
+    assert zenoh_config.zenoh_config_dict(site, "link")["transport"]["link"]["tls"][
         "listen_certificate"] == f"{c}/intruder.crt"
     for role in config.ROLES:
         config.check_files(site, role)
-        zenoh.Config.from_json5(config.zenoh_config_json(site, role))
+        zenoh.Config.from_json5(zenoh_config.zenoh_config_json(site, role))
     # the effective site the launcher hands its roles reads back equal (absolute paths)
     assert config.parse_site(config.site_to_toml(site)) == site
     assert config.with_overrides(site, run_id="r9").tls == site.tls
@@ -205,7 +206,7 @@ def test_zenoh_tls_mapping_and_roundtrip(tmp_path, certs_dir):
 def test_acl_policy_structure():
     from teleop_net.net.acl import acl_policy
     site = config.parse_site(TLS_SITE.replace('name = "t"', 'name = "t"\nrun_id = "r1"'))
-    pol = acl_policy(site)
+    pol = acl_policy(site, zenoh_config.role_users(site))
     assert pol["enabled"] is True and pol["default_permission"] == "deny"
     subj = {s["id"]: s for s in pol["subjects"]}
     assert subj["role_link"]["cert_common_names"] == ["link"]
@@ -235,7 +236,7 @@ def test_acl_policy_structure():
     # usrpwd identities instead of certificates
     s2 = config.parse_site('name = "u"\n[auth]\nuser = "tn-{role}"\npassword_file = "{role}.pw"\n'
                            'dictionary_file = "d.txt"\n[acl]\nenabled = true\n')
-    subj = {s["id"]: s for s in acl_policy(s2)["subjects"]}
+    subj = {s["id"]: s for s in acl_policy(s2, zenoh_config.role_users(s2))["subjects"]}
     assert subj["role_slave"] == {"id": "role_slave", "usernames": ["tn-slave"]}
 
 

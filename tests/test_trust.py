@@ -25,6 +25,7 @@ from pathlib import Path
 
 import pytest
 
+from teleop_net.net import zenoh_config
 from teleop_net import config
 from teleop_net.errors import InputError
 from teleop_net.runtime import credentials
@@ -117,11 +118,11 @@ def test_each_session_gets_its_own_password_and_only_acceptors_the_dictionary(tm
     site = config.load_site(p)
     for role in config.ROLES:
         config.check_files(site, role)
-        u = config.zenoh_config_dict(site, role)["transport"]["auth"]["usrpwd"]
+        u = zenoh_config.zenoh_config_dict(site, role)["transport"]["auth"]["usrpwd"]
         want = "own-inline" if role == "slave" else f"pw-of-{role}"
         assert u["user"] == role and u["password"] == want
         assert ("dictionary_file" in u) == (role == "router"), (role, u)
-    assert "access_control" in config.zenoh_config_dict(site, "router")
+    assert "access_control" in zenoh_config.zenoh_config_dict(site, "router")
     assert "pw-of" not in config.site_to_toml(site)          # the site names files only
     (tmp_path / "link.pw").unlink()                          # a client needs only its own file
     config.check_files(site, "master")

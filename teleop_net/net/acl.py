@@ -1,7 +1,7 @@
 """Zenoh access-control policy of a run, generated from the site and its key expressions.
 
 ``[acl] enabled = true`` in a site puts :func:`acl_policy` (or the ``[acl] policy_file``)
-into every role's ``access_control`` config (:func:`teleop_net.config.zenoh_config_dict`).
+into every role's ``access_control`` config (:func:`teleop_net.net.zenoh_config.zenoh_config_dict`).
 
 Identities: each role is a *subject* matched by its certificate's common name (``CN=<role>``,
 as ``teleop-net certs`` makes them; needs ``[tls] mtls = true``) and/or by its usrpwd user
@@ -37,7 +37,7 @@ router must run with the same ``[acl]``.
 usrpwd identities (``[auth]`` without mTLS) are known only to the side that *accepts* a
 connection (the connecting side authenticates, the acceptor does not), so they cannot
 protect a peer mesh: then only a ``router``-mode session gets the policy
-(:func:`teleop_net.config.zenoh_config_dict`), i.e. use the router topology
+(:func:`teleop_net.net.zenoh_config.zenoh_config_dict`), i.e. use the router topology
 (``two_host_router.toml`` plus ``[auth]``/``[acl]``), where every role is a client of the
 router and the router is the single enforcement point.
 """
@@ -55,9 +55,10 @@ _ALL_MSGS = ["put", "delete", "declare_subscriber", "declare_queryable", "query"
              "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
 
 
-def acl_policy(site) -> dict:
-    """The ``access_control`` config (a dict, zenoh 1.x schema) for ``site``'s run."""
-    from ..config import role_credentials
+def acl_policy(site, users: dict) -> dict:
+    """The ``access_control`` config (a dict, zenoh 1.x schema) for ``site``'s run;
+    ``users``: each role's usrpwd user name or None
+    (:func:`teleop_net.net.zenoh_config.role_users`)."""
     from .keys import Keys
 
     k = Keys.of(site)
@@ -67,7 +68,7 @@ def acl_policy(site) -> dict:
         subj: dict = {"id": f"role_{role}"}
         if certs:
             subj["cert_common_names"] = [role]
-        user, _ = role_credentials(site, role)
+        user = users.get(role)
         if user is not None:
             subj["usernames"] = [user]
         subjects.append(subj)

@@ -14,9 +14,10 @@ from collections.abc import Callable
 
 import zenoh
 
-from ..config import SiteConfig, check_files, zenoh_config_json
+from ..config import SiteConfig, check_files
 from ..errors import InputError
 from .keys import Keys
+from .zenoh_config import zenoh_config_json
 
 MAX_PUT_PUBLISHERS = 1024    # keys of put_sample with their own declared publisher
 
