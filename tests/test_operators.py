@@ -125,9 +125,8 @@ def test_the_roles_take_the_same_reference(tmp_path):
     assert exp.operator_spec.describe() == "moves,amp=0.1"
     sim_exp = make_experiment("proposed", "slow_varying", "free", 3.0, operator="moves,amp=0.1")
     assert np.array_equal(make_sides(exp)[0].params.ext_p, make_sides(sim_exp)[0].params.ext_p)
-    run_args = SimpleNamespace(duration=3, seed=0, controller="proposed", scenario="free",
-                               profile="slow_varying", netem=None, operator="moves,amp=0.1")
-    cmd = launcher._child_cmd("master", run_args, "r1", tmp_path, tmp_path / "site.toml")
+    req = launcher.LocalRun(duration=3, operator="moves,amp=0.1")
+    cmd = launcher._child_cmd("master", req, "r1", tmp_path, tmp_path / "site.toml")
     assert cmd[cmd.index("--operator") + 1] == "moves,amp=0.1"
     # a site's [experiment] operator
     site = tmp_path / "s.toml"

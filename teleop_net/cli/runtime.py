@@ -154,19 +154,24 @@ def cmd_router(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from ..runtime.launcher import run_local
-    if args.duration is None:
-        args.duration = "20"
+    from ..runtime.launcher import LocalRun, run_local
+    text = "20" if args.duration is None else args.duration
     try:
-        d = float(args.duration)
+        d = float(text)
     except ValueError:
-        raise InputError("--duration", args.duration, "is not a number of seconds") from None
+        raise InputError("--duration", text, "is not a number of seconds") from None
     from ..limits import check_duration
-    check_duration(d, "--duration", args.duration)
+    check_duration(d, "--duration", text)
     if args.mcap and Path(args.mcap).is_dir():
         raise InputError("--mcap", args.mcap, "is a folder: give a file path")
-    args.dash = not args.no_dash and not args.json and sys.stdout.isatty()
-    summary = run_local(args)
+    req = LocalRun(controller=args.controller, profile=args.profile, scenario=args.scenario,
+                   duration=d, seed=args.seed, netem=args.netem, operator=args.operator,
+                   site=args.site, run_id=args.run_id, runs_dir=args.runs_dir,
+                   faults=tuple(args.fault), restart_link_at=args.restart_link_at,
+                   no_fifo=args.no_fifo, watchdog_ms=args.watchdog_ms,
+                   dash=not args.no_dash and not args.json and sys.stdout.isatty(),
+                   mcap=args.mcap)
+    summary = run_local(req)
     if args.json:
         from .output import print_json
         print_json(summary)

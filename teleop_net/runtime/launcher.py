@@ -103,47 +103,71 @@ def new_run_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid() % 10000:04d}"
 
 
-def _child_cmd(role: str, args, run_id: str, run_dir: Path, site_path: Path,
+@dataclass(frozen=True)
+class LocalRun:
+    """What ``teleop-net run`` asks for: the experiment's specs as given (the roles get
+    them on their command lines), validated once by :func:`run_local` before anything
+    starts, and how to run it."""
+
+    controller: str = "proposed"
+    profile: str = "slow_varying"
+    scenario: str = "free"
+    duration: float = 20.0
+    seed: int = 0
+    netem: str | None = None          # netem spec of the link (None: the profile alone)
+    operator: str | None = None       # operator spec (None: the site's, else the scenario's)
+    site: str | None = None           # site file (None: the shipped one-host site)
+    run_id: str | None = None         # None: a new one (new_run_id)
+    runs_dir: str | None = None       # None: the site's record_dir
+    faults: tuple = ()                # --fault specs, as given
+    restart_link_at: float | None = None
+    no_fifo: bool = False
+    watchdog_ms: float | None = None
+    dash: bool = False                # the live dashboard in this terminal
+    mcap: str | None = None           # write the run as MCAP ("": run_dir/recording.mcap)
+
+
+def _child_cmd(role: str, req: LocalRun, run_id: str, run_dir: Path, site_path: Path,
                join: bool = False) -> list[str]:
     cmd = [sys.executable, "-m", "teleop_net.cli", role, "--site", str(site_path),
-           "--run-id", run_id, "--out", str(run_dir), "--duration", str(args.duration),
-           "--seed", str(args.seed)]
+           "--run-id", run_id, "--out", str(run_dir), "--duration", str(req.duration),
+           "--seed", str(req.seed)]
     if role == "link":
-        cmd += ["--profile", args.profile]
-        if args.netem:
-            cmd += ["--netem", args.netem]
+        cmd += ["--profile", req.profile]
+        if req.netem:
+            cmd += ["--netem", req.netem]
         if join:
             cmd.append("--join")
     else:
-        cmd += ["--controller", args.controller, "--scenario", args.scenario]
-        if getattr(args, "operator", None):
-            cmd += ["--operator", args.operator]
-    if getattr(args, "no_fifo", False):
+        cmd += ["--controller", req.controller, "--scenario", req.scenario]
+        if req.operator:
+            cmd += ["--operator", req.operator]
+    if req.no_fifo:
         cmd.append("--no-fifo")
-    if getattr(args, "watchdog_ms", None) is not None and role != "link":
-        cmd += ["--watchdog-ms", str(args.watchdog_ms)]
+    if req.watchdog_ms is not None and role != "link":
+        cmd += ["--watchdog-ms", str(req.watchdog_ms)]
     return cmd
 
 
-def run_local(args) -> dict:
+def run_local(req: LocalRun) -> dict:
     """Run the distributed job on this host; returns the merged summary."""
     from .. import config
     from ..model.experiment import make_experiment
 
-    exp = make_experiment(args.controller, args.profile, args.scenario, float(args.duration),
-                          args.seed, operator=getattr(args, "operator", None))
+    exp = make_experiment(req.controller, req.profile, req.scenario, float(req.duration),
+                          req.seed, operator=req.operator)
     # (validates the experiment before anything starts)
-    if args.netem:
+    if req.netem:
         from ..model.netem import parse_netem
-        parse_netem(args.netem, where="--netem")
+        parse_netem(req.netem, where="--netem")
     # on a cold machine the three roles would each compile the same kernels at once: here,
     # once, with the progress line; they then load them from the cache
     from .warm import warm
     warm()
-    run_id = args.run_id or new_run_id()
-    site = config.load_site(args.site) if args.site else config.default_site()
+    run_id = req.run_id or new_run_id()
+    site = config.load_site(req.site) if req.site else config.default_site()
     site = config.for_local_run(site, run_id)
-    if getattr(args, "operator", None) is None and site.experiment.operator:
+    if req.operator is None and site.experiment.operator:
         # the site's operator model: the roles read it from the site; the merge needs it too
         from dataclasses import replace as _replace
         from ..model.operators import parse_operator
@@ -153,16 +177,16 @@ def run_local(args) -> dict:
     # the launcher's session is the router every role logs in to, as itself
     secrets_dir = credentials.make(run_id) if credentials.is_open_local(site) else None
     try:
-        return _run_local(args, exp, run_id, site if secrets_dir is None
+        return _run_local(req, exp, run_id, site if secrets_dir is None
                           else credentials.secure_local(site, secrets_dir),
                           hub_role="dash" if secrets_dir is None else "router")
     finally:
         credentials.remove(secrets_dir)
 
 
-def _run_local(args, exp, run_id: str, site, hub_role: str) -> dict:
+def _run_local(req: LocalRun, exp, run_id: str, site, hub_role: str) -> dict:
     from .. import config
-    run_dir = Path(args.runs_dir or site.record_dir) / run_id
+    run_dir = Path(req.runs_dir or site.record_dir) / run_id
     run_dir.mkdir(parents=True, exist_ok=True)
     site_path = run_dir / "site.toml"
     site_path.write_text(config.site_to_toml(site))   # paths to the secrets, never one
@@ -172,16 +196,15 @@ def _run_local(args, exp, run_id: str, site, hub_role: str) -> dict:
         """Once the launcher's session is open (a secured run's hub is then up): register
         the run, so that `teleop-net dash` and other clients find it from here on."""
         reg["entry"] = entry = runs.register(run_dir, site, site_path)
-        log("run", runs.attach_hint(entry, Path(args.runs_dir or site.record_dir)))
+        log("run", runs.attach_hint(entry, Path(req.runs_dir or site.record_dir)))
         return attach_info(entry)
-    faults = parse_faults(getattr(args, "fault", None) or [],
-                          getattr(args, "restart_link_at", None), float(args.duration))
+    faults = parse_faults(list(req.faults), req.restart_link_at, float(req.duration))
     # a bare 1 kHz loop with the roles' scheduling, just before them: the machine's own
     # figures beside the run's (teleop_net.runtime.fidelity)
     from .fidelity import calibrate_subprocess
     rt = site.realtime
     calibration = calibrate_subprocess(1.0, rt.spin_us * 1e-6,
-                                       rt.sched_fifo and not getattr(args, "no_fifo", False),
+                                       rt.sched_fifo and not req.no_fifo,
                                        rt.priority)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
@@ -190,21 +213,21 @@ def _run_local(args, exp, run_id: str, site, hub_role: str) -> dict:
         for role in ROLES:
             logs[role] = open(run_dir / f"{role}.log", "wb")
             procs[role] = subprocess.Popen(
-                _child_cmd(role, args, run_id, run_dir, site_path), stdout=logs[role],
+                _child_cmd(role, req, run_id, run_dir, site_path), stdout=logs[role],
                 stderr=subprocess.STDOUT, start_new_session=True)
 
     def respawn(role: str) -> subprocess.Popen:
         """A new process of ``role`` joining the run (only the link can)."""
         n = sum(1 for k in logs if k.startswith(role))
         logs[f"{role}.{n}"] = f = open(run_dir / f"{role}.{n}.log", "wb")
-        return subprocess.Popen(_child_cmd(role, args, run_id, run_dir, site_path, join=True),
+        return subprocess.Popen(_child_cmd(role, req, run_id, run_dir, site_path, join=True),
                                 stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
     ok = False   # stays so when the launcher fails before a summary
     try:
         summary = conduct(site, exp, run_dir, spawn=spawn, procs=procs,
-                          dash=getattr(args, "dash", False), netem=args.netem,
+                          dash=req.dash, netem=req.netem,
                           faults=faults, respawn=respawn, attach=register,
-                          calibration=calibration, mcap=getattr(args, "mcap", None),
+                          calibration=calibration, mcap=req.mcap,
                           role=hub_role)
         ok = bool(summary.get("ok"))
         return summary
