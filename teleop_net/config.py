@@ -25,7 +25,10 @@ Schema (every table and field optional except ``name``; unknown ones are errors)
     [roles.<role>.auth] user, password        # per-role credentials (overrides [auth])
     [tls]         root_ca, cert, key (paths; cert/key may contain "{role}"),
                   mtls (bool, false), verify_name_on_connect (bool, true)
-    [auth]        user ("{role}" allowed), password, dictionary_file (path)
+    [auth]        user ("{role}" allowed), password or password_file (path, "{role}"
+                  allowed: the file holds that role's password), dictionary_file (path,
+                  required): every role has its own password (two roles sharing one are
+                  refused); the dictionary goes only to sessions that accept connections
     [acl]         enabled (bool, false), policy_file (path: JSON, JSON5 or TOML)
 
 Paths are relative to the site file's folder. Certificate, key and dictionary files are
@@ -68,6 +71,8 @@ _ENDPOINT_RE = re.compile(
     r"(?:[?#]\S*)?\Z")
 _CHUNK_RE = re.compile(r"[A-Za-z0-9_\-.]+\Z")
 _BARE_KEY_RE = re.compile(r"[A-Za-z0-9_\-]+\Z")
+_RUN_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._\-]{0,63}\Z")   # no '/', not '.' or '..'
+
 MAX_RAW_DEPTH = 32    # nesting of [zenoh.raw] tables/arrays (zenoh's own config is < 10 deep)
 
 
@@ -127,10 +132,14 @@ class TlsConf:
 @dataclass(frozen=True)
 class AuthConf:
     """Zenoh user/password authentication (``transport.auth.usrpwd``). ``user`` may
-    contain ``{role}``; ``dictionary_file`` (lines ``user:password``) lists who may connect."""
+    contain ``{role}``; each role's password is ``password`` (per role in ``[roles.<role>.auth]``)
+    or the contents of ``password_file`` (``{role}`` filled in, read when the session opens,
+    so a site file need not hold secrets); ``dictionary_file`` (lines ``user:password``, one
+    per role) lists who may connect to a session that accepts connections (router, peer)."""
 
     user: str | None = None
     password: str | None = None
+    password_file: str | None = None    # path ("{role}" allowed): the role's password, read on use
     dictionary_file: str | None = None
 
 
@@ -296,10 +305,11 @@ class _V:
         return v
 
     def run_id(self, what, v):
-        self.chunk(what, v)
-        if set(v) == {"."}:
-            self.fail(what, f"{v!r} is not a run name (the run folder would be the runs folder "
-                            "or its parent)")
+        self.str_(what, v)
+        if not _RUN_ID_RE.match(v):
+            self.fail(what, f"{v!r} is not a run name: 1-64 letters, digits, . _ - starting "
+                            "with a letter or digit (it names the run folder and a key "
+                            "expression chunk)")
         return v
 
     def parsed(self, what, v, parse):
@@ -333,7 +343,7 @@ class _V:
 
 # the experiment's and the link's specs, checked when the site loads (the parsers the roles
 # use; imported when needed: they bring numpy and the kernels' modules)
-SCENARIOS = ("free", "contact")    # teleop_net.sim.SCENARIOS
+SCENARIOS = ("free", "contact")    # teleop_net.model.experiment.SCENARIOS
 ORDERS = ("fifo", "reorder")       # teleop_net.model.netem.ORDERS
 
 
@@ -461,13 +471,43 @@ def _check_security(v: _V, site: SiteConfig) -> None:
         if a is None and r.auth is not None:
             v.fail(f"roles.{role}.auth", "needs an [auth] table")
     if a is not None:
+        if a.password is not None and a.password_file is not None:
+            v.fail("auth.password_file", "give password or password_file, not both")
+        users: dict = {}
+        secrets: dict = {}      # (table, inline password or password file) -> roles
         for role in ROLES:
             user, pw = role_credentials(site, role)
-            if (user is None) != (pw is None):
-                r = getattr(site.roles, role).auth
+            pw_file = role_password_file(site, role)
+            r = getattr(site.roles, role).auth
+            has_pw = pw is not None or pw_file is not None
+            if (user is None) != (not has_pw):
                 tbl = f"roles.{role}.auth" if r is not None else "auth"
-                v.fail(f"{tbl}.{'password' if pw is None else 'user'}",
+                v.fail(f"{tbl}.{'password' if not has_pw else 'user'}",
                        f"missing for role {role} (user and password go together)")
+            if user is None:
+                continue
+            users.setdefault(user, []).append(role)
+            if pw is not None:
+                own = r is not None and r.password is not None
+                secrets.setdefault(("p", pw), (f"roles.{role}.auth.password" if own
+                                               else "auth.password", []))[1].append(role)
+            else:
+                secrets.setdefault(("f", pw_file), ("auth.password_file", []))[1].append(role)
+        for user, rs in users.items():
+            if len(rs) > 1:
+                v.fail("auth.user", f"{user!r} is the user of roles {', '.join(rs)}: every role "
+                                    "logs in as itself (user = \"{role}\")")
+        for (kind, _), (what, rs) in secrets.items():
+            if len(rs) > 1:
+                how = ("put {role} in the path" if kind == "f" else
+                       "give each role its own ([roles.<role>.auth] password, or "
+                       "password_file = \"DIR/{role}.pw\")")
+                v.fail(what, f"shared by roles {', '.join(rs)}: a login as one role must not "
+                             f"be able to act as another; {how}")
+        if a.dictionary_file is None:
+            v.fail("auth.dictionary_file", "missing: the file of user:password lines (one per "
+                                           "role) that a session accepting connections checks "
+                                           "logins against (without it zenoh refuses every login)")
     if site.acl.enabled:
         certs = t is not None and t.mtls
         users = a is not None and (a.user is not None
@@ -513,6 +553,7 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
             "mtls": v.bool_, "verify_name_on_connect": v.bool_})),
         "auth": lambda w, x: AuthConf(**_fields(v, w, x, {
             "user": v.str_, "password": lambda w2, y: v.str_(w2, y, empty=True),
+            "password_file": lambda w2, y: v.path(w2, y, base),
             "dictionary_file": lambda w2, y: v.path(w2, y, base)})),
         "acl": lambda w, x: AclConf(**_fields(v, w, x, {
             "enabled": v.bool_, "policy_file": lambda w2, y: v.path(w2, y, base)})),
@@ -581,11 +622,12 @@ def default_site() -> SiteConfig:
     return parse_site(ref.read_text(encoding="utf-8"), f"<package>/data/{DEFAULT_SITE_RESOURCE}")
 
 
-def _deep_merge(base: dict, extra: dict) -> dict:
+def deep_merge(base: dict, extra: dict) -> dict:
+    """``extra`` merged into a copy of ``base``, tables recursively (``[zenoh.raw]``)."""
     out = dict(base)
     for k, val in extra.items():
         if isinstance(val, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], val)
+            out[k] = deep_merge(out[k], val)
         else:
             out[k] = copy.deepcopy(val)
     return out
@@ -607,13 +649,30 @@ def role_tls(site: SiteConfig, role: str) -> tuple[str | None, str | None]:
 
 
 def role_credentials(site: SiteConfig, role: str) -> tuple[str | None, str | None]:
-    """``role``'s effective ``(user, password)`` for usrpwd auth, or Nones."""
+    """``role``'s effective ``(user, password)`` for usrpwd auth, or Nones; the password
+    is the inline one (``None`` when it comes from :func:`role_password_file`)."""
     a = site.auth
     if a is None:
         return None, None
     r = getattr(site.roles, role).auth or RoleAuth()
     return (_fill(r.user if r.user is not None else a.user, role),
             r.password if r.password is not None else a.password)
+
+
+def role_password_file(site: SiteConfig, role: str) -> str | None:
+    """The file holding ``role``'s password (``[auth] password_file``, ``{role}`` filled
+    in), unless the role has its own inline password; else None."""
+    a = site.auth
+    if a is None or a.password_file is None:
+        return None
+    r = getattr(site.roles, role).auth or RoleAuth()
+    return None if r.password is not None else _fill(a.password_file, role)
+
+
+def accepts_connections(site: SiteConfig, role: str) -> bool:
+    """A session that others connect to (router or peer): it needs the usrpwd dictionary;
+    a client only logs in (and so holds no one's password but its own)."""
+    return site.role(role)[0] != "client"
 
 
 def check_files(site: SiteConfig, role: str) -> None:
@@ -636,7 +695,9 @@ def check_files(site: SiteConfig, role: str) -> None:
         need += [(f"roles.{role}.tls.cert" if rt.cert is not None else "tls.cert", cert),
                  (f"roles.{role}.tls.key" if rt.key is not None else "tls.key", key)]
     if site.auth is not None:
-        need.append(("auth.dictionary_file", site.auth.dictionary_file))
+        if accepts_connections(site, role):
+            need.append(("auth.dictionary_file", site.auth.dictionary_file))
+        need.append(("auth.password_file", role_password_file(site, role)))
     if site.acl.enabled:
         need.append(("acl.policy_file", site.acl.policy_file))
     for what, path in need:
@@ -652,55 +713,6 @@ def check_files(site: SiteConfig, role: str) -> None:
                 f.read(1)
         except OSError as e:
             raise InputError(site.source, what, f"{path}: cannot read ({e.strerror})") from None
-
-
-def _security_dict(site: SiteConfig, role: str, mode: str) -> dict:
-    out: dict = {}
-    t = site.tls
-    if t is not None:
-        cert, key = role_tls(site, role)
-        tls = {"root_ca_certificate": t.root_ca, "enable_mtls": t.mtls,
-               "verify_name_on_connect": t.verify_name_on_connect}
-        if cert is not None and key is not None:
-            tls.update(listen_certificate=cert, listen_private_key=key)
-            if t.mtls:
-                tls.update(connect_certificate=cert, connect_private_key=key)
-        out["transport"] = {"link": {"tls": tls}}
-    a = site.auth
-    if a is not None:
-        user, pw = role_credentials(site, role)
-        usrpwd = {k: val for k, val in (("user", user), ("password", pw),
-                                        ("dictionary_file", a.dictionary_file)) if val is not None}
-        if usrpwd:
-            out.setdefault("transport", {})["auth"] = {"usrpwd": usrpwd}
-    if site.acl.enabled and (mode == "router" or (t is not None and t.mtls)):
-        # usrpwd identities are only known to the side that accepts a connection (the
-        # connecting side authenticates, the acceptor does not): without mTLS, only a
-        # router (which every client connects to) can enforce the policy.
-        from .net.acl import acl_policy, load_policy_file
-        out["access_control"] = (load_policy_file(site.acl.policy_file, where=site.source)
-                                 if site.acl.policy_file else acl_policy(site))
-    return out
-
-
-def zenoh_config_dict(site: SiteConfig, role: str) -> dict:
-    """The zenoh config of ``role``'s session as a dict (see :func:`zenoh_config_json`):
-    mode, endpoints, scouting, then ``transport.link.tls`` ([tls]), ``transport.auth.usrpwd``
-    ([auth]) and ``access_control`` ([acl]), then ``[zenoh.raw]`` deep-merged last."""
-    mode, listen, connect = site.role(role)
-    base = {
-        "mode": mode,
-        "listen": {"endpoints": list(listen)},
-        "connect": {"endpoints": list(connect)},
-        "scouting": {"multicast": {"enabled": site.zenoh.multicast_scouting}},
-    }
-    base = _deep_merge(base, _security_dict(site, role, mode))
-    return _deep_merge(base, site.zenoh.raw)
-
-
-def zenoh_config_json(site: SiteConfig, role: str) -> str:
-    """JSON (valid JSON5) for ``zenoh.Config.from_json5``: mode, endpoints, scouting, raw."""
-    return json.dumps(zenoh_config_dict(site, role), indent=1, sort_keys=True)
 
 
 _TOP_TABLES = {"zenoh": ZenohConf, "roles": RolesConf, "experiment": ExperimentConf,
@@ -722,7 +734,7 @@ def with_overrides(site: SiteConfig, *, where: str = "command line", **kw: Any) 
         if dataclasses.is_dataclass(val):
             val = _to_dict(val)
         if k in _TOP_TABLES and isinstance(val, dict):
-            d[k] = _deep_merge(d.get(k, {}), val)
+            d[k] = deep_merge(d.get(k, {}), val)
         else:
             d[k] = val
     out = _site_from_dict(d, where)

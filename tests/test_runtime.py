@@ -7,6 +7,7 @@ check what the run folder and the launcher's summary say.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import signal
@@ -23,7 +24,9 @@ from teleop_net.kernels.layout import R_Q
 from teleop_net.observe.recording import as_plain, read_run
 from teleop_net.sim import make_experiment, run_experiment
 
-from proc_helpers import TN, netns_teardown, netns_unavailable, run_cli, two_host_netns
+from proc_helpers import (
+    TN, netns_teardown, netns_unavailable, run_cli, torque_beyond_gravity, two_host_netns,
+)
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parent.parent
@@ -163,10 +166,11 @@ async def test_killing_the_slave_puts_the_master_in_safe_state(tmp_path):
     master = np.load(tmp_path / run_id / "master.npy")
     in_safe = master["safe"] > 0
     assert in_safe.any()
-    # safe state: no coupling torque, damping only (torque opposes the velocity)
+    # safe state: no coupling torque, damping only (the torque beyond gravity compensation,
+    # which every controller applies by default, opposes the velocity)
     k = np.where(master["t"] >= eps[0]["t_enter_s"])[0][10:]
     assert in_safe[k].all()
-    tau = np.stack([master[f"tau{j}"][k] for j in range(3)], 1)
+    tau = torque_beyond_gravity(master, "master", k)
     qd = np.stack([master[f"qd{j}"][k] for j in range(3)], 1)
     assert np.all(tau * qd <= 1e-12)
     _ = t_kill
@@ -187,9 +191,15 @@ async def test_garbage_on_the_run_keys_is_counted_not_fatal(tmp_path):
     site = config.load_site(site_file)
     keys = transport.Keys.of(site)
     junk = [b"", b"\x00", b"\xff" * 600, b"\x95\x02\x01\x00\xc4\x00\x00", os.urandom(123)]
-    with transport.open_session(site, "dash") as sess:
-        pubs = [sess.publisher(k) for k in (keys.m2s_rx, keys.s2m_rx, keys.m2s_tx, keys.s2m_tx,
-                                            keys.m2s_ahead, keys.s2m_ahead)]
+    # the run's access control lets each key be put only by its role's login, so the junk
+    # comes from a second session of each (the logins of the run's own credential files)
+    by_role = {"link": (keys.m2s_rx, keys.s2m_rx, keys.m2s_ahead, keys.s2m_ahead),
+               "master": (keys.m2s_tx,), "slave": (keys.s2m_tx,)}
+    with contextlib.ExitStack() as stack:
+        pubs = []
+        for role, ks in by_role.items():
+            sess = stack.enter_context(transport.open_session(site, role))
+            pubs += [sess.publisher(k) for k in ks]
         await asyncio.sleep(0.3)
         for _ in range(20):
             for p in pubs:
