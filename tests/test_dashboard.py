@@ -297,12 +297,29 @@ def test_header_progress_and_states():
 
 # ---- plumbing with a stand-in session --------------------------------------------------------
 
+class FakeRing:
+    """A ring subscriber: samples put by the test wait until the dashboard drains them."""
+
+    def __init__(self):
+        self.items, self.lock = [], threading.Lock()
+
+    def put(self, data, key):
+        with self.lock:
+            self.items.append((key, data, None, None))
+
+    def drain(self, max_n):
+        with self.lock:
+            out, self.items = self.items[:max_n], self.items[max_n:]
+        return out
+
+
 class FakeSession:
     def __init__(self):
         self.subs, self.live = {}, {}
 
-    def callback_subscriber(self, key, fn):
-        self.subs[key] = fn
+    def sample_subscriber(self, key, capacity):
+        self.subs[key] = FakeRing()
+        return self.subs[key]
 
     def watch_liveliness(self, key, fn, history=True):
         self.live[key] = fn
@@ -318,7 +335,7 @@ def test_run_dashboard_until_feeds_snapshot_and_stops():
     def feeder():
         while keys.telemetry_all not in sess.subs:
             time.sleep(0.005)
-        on_tel, on_alive = sess.subs[keys.telemetry_all], sess.live[keys.alive_all]
+        on_tel, on_alive = sess.subs[keys.telemetry_all].put, sess.live[keys.alive_all]
         on_alive(keys.alive("slave"), True)
         on_alive(keys.alive("master"), True)
         on_alive(keys.alive("master"), False)

@@ -559,8 +559,16 @@ def make_layout(snap: Snapshot, width: int, height: int, now: float | None = Non
 
 # ---- running it -------------------------------------------------------------------------------
 
-def attach(sess, keys, snap: Snapshot) -> None:
-    """Subscribe ``snap`` to the run's telemetry and liveliness (zenoh callback threads)."""
+TELEMETRY_RING = 4096   # telemetry maps waiting for the dashboard (3 roles at 50 Hz: 27 s)
+
+
+def attach(sess, keys, snap: Snapshot):
+    """Subscribe ``snap`` to the run's telemetry and liveliness; returns ``pump()``, which
+    applies the telemetry that arrived (call it from the dashboard's own loop).
+
+    Telemetry waits in a ring (``RingChannel``), not in a Python callback: no Python runs
+    on zenoh's threads for it, and in a one-host run the launcher's zenoh threads also route
+    every sample between the roles (a callback waiting for the GIL would hold them up)."""
     from ..net import codec
 
     def on_telemetry(data: bytes, key: str) -> None:
@@ -580,8 +588,15 @@ def attach(sess, keys, snap: Snapshot) -> None:
         if role in ROLES:
             snap.set_alive(role, alive)
 
-    sess.callback_subscriber(keys.telemetry_all, on_telemetry)
+    tel = sess.sample_subscriber(keys.telemetry_all, TELEMETRY_RING)
     sess.watch_liveliness(keys.alive_all, on_alive, history=True)
+
+    def pump() -> int:
+        items = tel.drain(TELEMETRY_RING)
+        for key, data, _enc, _att in items:
+            on_telemetry(data, key)
+        return len(items)
+    return pump
 
 
 def run_dashboard_until(sess, keys, done_fn, duration_s: float | None = None,
@@ -612,7 +627,7 @@ def run_dashboard_until(sess, keys, done_fn, duration_s: float | None = None,
 
     if snap is None:
         snap = Snapshot(base=keys.base, duration_s=duration_s)
-    attach(sess, keys, snap)
+    pump = attach(sess, keys, snap)
     console = console or Console()
 
     def renderable():
@@ -621,7 +636,9 @@ def run_dashboard_until(sess, keys, done_fn, duration_s: float | None = None,
     with Live(console=console, screen=True, refresh_per_second=refresh_hz,
               get_renderable=renderable):
         while not done_fn():
+            pump()
             time.sleep(poll_s)
+        pump()
     return snap
 
 
@@ -653,8 +670,9 @@ def watch_until_telemetry(site, timeout_s: float, roles=ROLES, poll_s: float = 0
     keys = transport.Keys.of(site)
     snap = Snapshot(base=keys.base)
     with transport.open_session(site, "dash") as sess:
-        attach(sess, keys, snap)
-        transport.wait_until(lambda: all(snap.n_msgs.get(r) for r in roles), timeout_s, poll_s)
+        pump = attach(sess, keys, snap)
+        transport.wait_until(lambda: pump() >= 0 and all(snap.n_msgs.get(r) for r in roles),
+                             timeout_s, poll_s)
     return snap
 
 

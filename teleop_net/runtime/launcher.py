@@ -99,6 +99,9 @@ class RunEvents:
                                        "event": "silent", "role": role})
 
 
+TELEMETRY_RING = 4096   # telemetry maps waiting for the watch thread (3 roles at 50 Hz)
+
+
 def new_run_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S") + f"-{os.getpid() % 10000:04d}"
 
@@ -334,14 +337,19 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
     interrupted = False
     watch_stop = threading.Event()
 
-    def watch() -> None:
-        while not watch_stop.wait(0.02):
-            events.check_silence()
     with transport.open_session(site, role) as sess:
         if callable(attach):
             summary["attach"] = attach()
         sess.watch_liveliness(keys.alive_all, events.on_alive, history=True)
-        sess.callback_subscriber(keys.telemetry_all, events.on_telemetry)
+        # telemetry waits in a ring that the watch thread drains: no Python on zenoh's
+        # threads, which in a one-host run route every sample between the roles
+        tel = sess.sample_subscriber(keys.telemetry_all, TELEMETRY_RING)
+
+        def watch() -> None:
+            while not watch_stop.wait(0.02):
+                for key, data, _enc, _att in tel.drain(TELEMETRY_RING):
+                    events.on_telemetry(data, key)
+                events.check_silence()
         ctl = sess.publisher(keys.control, realtime=True)
         if spawn is not None:
             spawn()
