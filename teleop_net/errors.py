@@ -33,3 +33,20 @@ _ESCAPES = {ord(c): c.encode("unicode_escape").decode("ascii")
 def one_line(text: str) -> str:
     """``text`` with line breaks and control characters written as escapes (``\\n``)."""
     return text.translate(_ESCAPES)
+
+
+def read_text_file(path) -> str:
+    """The text of a user's input file (UTF-8, a BOM allowed); :class:`InputError` naming
+    the file when it is missing, a folder, not UTF-8 or unreadable."""
+    from pathlib import Path
+    where = str(path)
+    try:
+        return Path(path).read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise InputError(where, "file", "no such file") from None
+    except IsADirectoryError:
+        raise InputError(where, "file", "is a directory, not a CSV file") from None
+    except UnicodeDecodeError as e:
+        raise InputError(where, "file", f"not UTF-8 text ({e.reason})") from None
+    except OSError as e:
+        raise InputError(where, "file", e.strerror or str(e)) from None

@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, read_text_file
 
 FILE_HEADER = ("t_s", "q1_rad", "q2_rad", "q3_rad")
 FILE_HEADER_LINE = ",".join(FILE_HEADER)
@@ -204,16 +204,7 @@ def read_operator_csv(path) -> tuple[np.ndarray, np.ndarray]:
     :class:`InputError` naming the file, the line and the field."""
     p = Path(path)
     where = str(p)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise InputError(where, "file", "no such file") from None
-    except IsADirectoryError:
-        raise InputError(where, "file", "is a directory, not a CSV file") from None
-    except UnicodeDecodeError as e:
-        raise InputError(where, "file", f"not UTF-8 text ({e.reason})") from None
-    except OSError as e:
-        raise InputError(where, "file", e.strerror or str(e)) from None
+    text = read_text_file(p)
     rows = []
     for no, raw in enumerate(text.splitlines(), start=1):
         s = raw.strip()

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_net.errors import InputError
+from teleop_net.errors import InputError, read_text_file
 
 HEADER = ("t_s", "T1_s", "T2_s")
 HEADER_LINE = ",".join(HEADER)
@@ -174,16 +174,7 @@ def read_profile_csv(path) -> Profile:
     """Read and validate a profile CSV file (see the module docstring for the format)."""
     path = Path(path)
     where = str(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise InputError(where, "file", "no such file") from None
-    except IsADirectoryError:
-        raise InputError(where, "file", "is a directory, not a CSV file") from None
-    except UnicodeDecodeError as e:
-        raise InputError(where, "file", f"not UTF-8 text ({e.reason})") from None
-    except OSError as e:
-        raise InputError(where, "file", e.strerror or str(e)) from None
+    text = read_text_file(path)
 
     fast = _read_plain_csv(text)
     if fast is not None:
