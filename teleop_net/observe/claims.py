@@ -73,6 +73,12 @@ def _ratio(v, fmt="{:.2f}"):
     return ">100" if v > 100 else fmt.format(v)
 
 
+def _tu(v) -> str:
+    """A torque unit as the tables write it: 1e-3, 1 (not 0.001: a cell like the paper
+    tables' three-decimal numbers)."""
+    return f"{v:.0e}".replace("e-0", "e-").replace("e+00", "") if v and v < 0.01 else f"{v:g}"
+
+
 def _ok(b):
     return "yes" if b else "**no**"
 
@@ -148,7 +154,7 @@ def readings_markdown(rows: list[dict], top: int | None = None) -> str:
     ]
     for r in rd[:top]:
         lines.append(
-            f"| {r['torque_unit']:g} | {r['observer']} | {_f(r['grav_comp'], '{:g}')} | {r['free_operator']} "
+            f"| {_tu(r['torque_unit'])} | {r['observer']} | {_f(r['grav_comp'], '{:g}')} | {r['free_operator']} "
             f"| {r['contact_operator']} | {' / '.join(_f(v) for v in r['e_slow'])} "
             f"| {' / '.join(_f(v) for v in r['e_sharp'])} | {_f(r['act_slow'], '{:.2f}')} "
             f"| {' / '.join(_ratio(v) for v in r['ratio_proposed'])} "
@@ -178,7 +184,7 @@ def ablation_markdown(rows: list[dict], torque_unit: float = 1e-3) -> str:
           for r in rows if "side_pc=0" not in r["controller"]}
     off = {(r.get("ctrl.grav_comp"), r["profile"], r["scenario"], r["operator"]): r
            for r in rows if "side_pc=0" in r["controller"]}
-    lines = [f"proposed (exact observers, torque_unit {torque_unit:g}) with its side PCs (49)-(54) "
+    lines = [f"proposed (exact observers, torque_unit {_tu(torque_unit)}) with its side PCs (49)-(54) "
              "and without (`side_pc=0`): e_ps rms (second half, worst joint), the channel PCs' "
              "activity max(cm, cs), the force ratio.", "",
              "| grav_comp | profile | scenario | operator | e_ps with / without | PC_c act with / without "
