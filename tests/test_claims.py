@@ -271,7 +271,7 @@ def _reading_rows(over=None):
 
 
 def test_readings_hold_exactly_where_the_numbers_meet_the_thresholds(tmp_path):
-    from teleop_net.observe import claims
+    from teleop_net import claims
     (r,) = claims.readings(_reading_rows())
     assert r["held"] == 5 and r["sound"]
     cases = [
@@ -306,7 +306,7 @@ def test_committed_claims_tables_are_the_committed_rows_and_those_are_the_codes(
     """docs/findings.md's readings tables are made from docs/claims_paper_rows.csv (exactly),
     and a sample of those rows is what the code gives now, to the digits the tables show
     (regenerate: the commands in docs/findings.md, section 'Where the claims hold')."""
-    from teleop_net.observe import claims
+    from teleop_net import claims
     rows = sw.read_table(ROWS)
     text = FINDINGS.read_text()
     region = text.split(claims.BEGIN, 1)[1].split(claims.END, 1)[0]

@@ -22,7 +22,7 @@ experiment's ``saturation_frac_*`` <= :data:`SAT`). The thresholds are this modu
 The proposed scheme without its side passivity controllers (``side_pc=0``) is an ablation,
 not a reading: :func:`ablation_markdown` sets it beside the full scheme.
 
-``python -m teleop_net.observe.claims sweeps/claims`` prints the markdown tables
+``python -m teleop_net.claims sweeps/claims`` prints the markdown tables
 (``--update FILE`` rewrites the region between ``<!-- claims-readings:begin -->`` and
 ``<!-- claims-readings:end -->`` in FILE; ``--top N`` the best N readings only; ``--rows
 CSV`` writes the rows the tables were made from, the columns they use, for a committed copy
@@ -37,7 +37,7 @@ import math
 import sys
 from pathlib import Path
 
-from ..errors import InputError
+from .errors import InputError
 
 IDLE = 0.10              # "nearly idle": at most this fraction of ticks active
 RATIO_ONE = (0.8, 1.25)  # "near 1"
@@ -221,9 +221,9 @@ def paper_rows(rows: list[dict]) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    from ..sweep import read_table, write_table
-    from ..sweep_report import resolve_results
-    ap = argparse.ArgumentParser(prog="python -m teleop_net.observe.claims")
+    from .sweep import read_table, write_table
+    from .sweep_report import resolve_results
+    ap = argparse.ArgumentParser(prog="python -m teleop_net.claims")
     ap.add_argument("results", help="a claims sweep's folder or results file")
     ap.add_argument("--update", help="rewrite the claims-readings region of this file")
     ap.add_argument("--top", type=int, default=None, help="only the best N readings")
