@@ -1082,7 +1082,7 @@ def dry_run(points: list[Point], out_dir, *, workers: int | None = None,
         p = todo[0]
         m, err, s = run_point(p)
         timed = {"exp_id": p.exp_id, "controller": p.controller, "duration_s": p.duration,
-                 "seconds": round(s, 4), "error": err}
+                 "seconds": round(s, 6), "error": err}
         per_sim_s = s / p.duration
     sim_s = sum(p.duration for p in todo)
     est = per_sim_s * sim_s / slots if per_sim_s is not None else 0.0
