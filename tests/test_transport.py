@@ -165,6 +165,39 @@ def test_client_without_router_is_input_error():
     assert f"tcp/127.0.0.1:{port}" in str(ei.value)
 
 
+def test_client_waits_for_a_router_that_comes_up_late():
+    """``connect_wait_s`` (``teleop-net dash --wait``): a dashboard started before the
+    run's router listens connects once it does; without the wait it fails at once."""
+    port = free_port()
+    site = parse_site(f'''
+name = "r"
+[zenoh]
+mode = "client"
+connect = ["tcp/127.0.0.1:{port}"]
+[roles.router]
+mode = "router"
+listen = ["tcp/127.0.0.1:{port}"]
+connect = []
+''', "<test>")
+    from teleop_net.net.transport import run_router
+    with pytest.raises(InputError):
+        open_session(site, "dash")
+    stop = threading.Event()
+    th = threading.Thread(target=lambda: (time.sleep(1.0), run_router(site, stop)), daemon=True)
+    t0 = time.monotonic()
+    th.start()
+    try:
+        with open_session(site, "dash", connect_wait_s=15.0) as s:
+            assert time.monotonic() - t0 >= 1.0
+            k, alive = Keys.of(site), []
+            s.watch_liveliness(k.alive_all, lambda key, up: alive.append((key, up)),
+                               history=True)
+            assert wait_until(lambda: (k.alive("router"), True) in alive, 5.0)
+    finally:
+        stop.set()
+        th.join(5.0)
+
+
 def test_bad_raw_config_is_input_error():
     site = parse_site('name = "r"\n[zenoh.raw.connect]\nbogus = 1', "<test>")
     with pytest.raises(InputError) as ei:

@@ -351,6 +351,9 @@ def add_commands(sub, add_experiment_flags) -> None:
                         "(at most SECONDS), print what was seen, exit (0: all three seen)")
     p.add_argument("--json", action="store_true",
                    help="with --until-telemetry: print it as one JSON object")
+    p.add_argument("--wait", type=float, default=10.0, metavar="SECONDS",
+                   help="keep trying this long to reach a run's router that is not up yet "
+                        "(a run just started; default 10)")
     p.set_defaults(func=cmd_dash)
 
     p = sub.add_parser("report", help="PNG figures and summary.md of a run or sim folder")
@@ -375,6 +378,8 @@ def cmd_dash(args) -> int:
     from ..runtime import runs
     if args.until_telemetry is not None and not args.until_telemetry > 0:
         raise InputError("--until-telemetry", str(args.until_telemetry), "must be > 0 seconds")
+    if not args.wait >= 0:
+        raise InputError("--wait", str(args.wait), "must be >= 0 seconds")
     site, entry, others = runs.attach_site(args.site, args.run_id,
                                            args.runs_dir or runs.DEFAULT_RUNS_DIR)
     ep = entry.endpoint if entry else runs.endpoint_of(site)[0]
@@ -384,11 +389,13 @@ def cmd_dash(args) -> int:
           file=sys.stderr)
     if args.until_telemetry is None:
         watch = runs.LiveWatch(entry) if entry else None
-        dashboard.run_dash(site, done_fn=watch.done if watch else None)
+        dashboard.run_dash(site, done_fn=watch.done if watch else None,
+                           connect_wait_s=args.wait)
         if watch and watch.done():
             print(f"dash: run {site.run_id} ended", file=sys.stderr)
         return 0
-    snap = dashboard.watch_until_telemetry(site, args.until_telemetry)
+    snap = dashboard.watch_until_telemetry(site, args.until_telemetry,
+                                               connect_wait_s=args.wait)
     rep = dashboard.snapshot_report(snap)
     missing = [r for r, v in rep["roles"].items() if not v["n_msgs"]]
     rep.update(run_id=site.run_id, endpoint=ep, registry=entry.path if entry else None,

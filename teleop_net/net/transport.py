@@ -257,13 +257,22 @@ class Session:
         self._z.close()
 
 
-def open_session(site: SiteConfig, role: str) -> Session:
+def open_session(site: SiteConfig, role: str, connect_wait_s: float = 0.0) -> Session:
     """Open ``role``'s zenoh session as the site says (``with open_session(...) as s:``).
 
     Raises :class:`InputError` naming the endpoint when a listen endpoint cannot be bound
-    or a client cannot reach its router.
+    or a client cannot reach its router. ``connect_wait_s``: keep trying that long for a
+    router that is not up yet (a dashboard started beside ``teleop-net run``, which
+    writes the run's site file before its router listens).
     """
-    return Session(site, role)
+    t_end = time.monotonic() + max(connect_wait_s, 0.0)
+    while True:
+        try:
+            return Session(site, role)
+        except InputError as e:
+            if "cannot connect" not in e.why or time.monotonic() >= t_end:
+                raise
+        time.sleep(0.2)
 
 
 def run_router(site: SiteConfig, stop: threading.Event | None = None) -> None:

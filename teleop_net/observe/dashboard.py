@@ -642,18 +642,19 @@ def run_dashboard_until(sess, keys, done_fn, duration_s: float | None = None,
     return snap
 
 
-def run_dash(site, refresh_hz: float = 10, done_fn=None) -> Snapshot:
+def run_dash(site, refresh_hz: float = 10, done_fn=None, connect_wait_s: float = 0.0) -> Snapshot:
     """``teleop-net dash``: watch the run of ``site`` (its ``run_id``) until Ctrl-C (or
     until ``done_fn()`` is true, e.g. the registered run ended).
 
     For a ``teleop-net run`` on this host the effective site it wrote,
     ``runs/<id>/site.toml`` (its own run id and hub port), is what
     :func:`teleop_net.runtime.runs.attach_site` finds when no ``--site`` is given.
+    ``connect_wait_s``: how long to keep trying a router that is not up yet.
     """
     from ..net import transport
     keys = transport.Keys.of(site)
     snap = Snapshot(base=keys.base)
-    with transport.open_session(site, "dash") as sess:
+    with transport.open_session(site, "dash", connect_wait_s) as sess:
         try:
             run_dashboard_until(sess, keys, done_fn or (lambda: False), refresh_hz=refresh_hz,
                                 snap=snap)
@@ -662,14 +663,15 @@ def run_dash(site, refresh_hz: float = 10, done_fn=None) -> Snapshot:
     return snap
 
 
-def watch_until_telemetry(site, timeout_s: float, roles=ROLES, poll_s: float = 0.05) -> Snapshot:
+def watch_until_telemetry(site, timeout_s: float, roles=ROLES, poll_s: float = 0.05,
+                          connect_wait_s: float = 0.0) -> Snapshot:
     """Subscribe like the dashboard, without a screen, until every role of ``roles`` has
     sent telemetry or ``timeout_s`` passed (``teleop-net dash --until-telemetry S``);
     returns the snapshot (see :func:`snapshot_report`)."""
     from ..net import transport
     keys = transport.Keys.of(site)
     snap = Snapshot(base=keys.base)
-    with transport.open_session(site, "dash") as sess:
+    with transport.open_session(site, "dash", connect_wait_s) as sess:
         pump = attach(sess, keys, snap)
         transport.wait_until(lambda: pump() >= 0 and all(snap.n_msgs.get(r) for r in roles),
                              timeout_s, poll_s)
