@@ -40,7 +40,8 @@ path), so a host holds only the keys of the roles it runs.
     [link]        netem (str, netem-style spec; absent = none), order (str)
     [[bridge]]    src (key expression), dst (key prefix), profile (spec), netem (spec):
                   one rule of ``teleop-net link`` in bridge mode (teleop_net.runtime.bridge)
-    [realtime]    sched_fifo (bool), spin_us (int, 0..999), priority (int, 1..99);
+    [realtime]    sched_fifo (bool), spin_us (int, 0..999), priority (int, 1..99),
+                  canary (bool, true: a bare loop beside a one-host run's roles);
                   fidelity tolerances (teleop_net.runtime.fidelity): max_miss_frac (0.05),
                   max_lateness_p99_ms (20), max_delay_error_p99_ms (1), max_late_frac (0.001)
 """
@@ -198,6 +199,7 @@ class RealtimeConf:
     sched_fifo: bool = True    # try SCHED_FIFO (falls back with a warning when not permitted)
     spin_us: int = 0           # busy-wait this long before each deadline [us] (0: sleep only)
     priority: int = 80         # SCHED_FIFO priority, 1..99
+    canary: bool = True        # one-host run: a bare loop beside the roles for the whole run
     # fidelity tolerances (teleop_net.runtime.fidelity): a run beyond any of them is not faithful
     max_miss_frac: float = 0.05          # ticks started more than one period late, per side
     max_lateness_p99_ms: float = 20.0    # 99th percentile of a side's tick lateness [ms]
@@ -572,6 +574,7 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
             "sched_fifo": v.bool_,
             "spin_us": lambda w2, y: v.int_(w2, y, 0, 999),
             "priority": lambda w2, y: v.int_(w2, y, 1, 99),
+            "canary": v.bool_,
             "max_miss_frac": lambda w2, y: _fraction(v, w2, y),
             "max_lateness_p99_ms": lambda w2, y: v.float_(w2, y, positive=True),
             "max_delay_error_p99_ms": lambda w2, y: v.float_(w2, y, positive=True),

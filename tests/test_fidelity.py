@@ -10,12 +10,13 @@ import sys
 import time
 import uuid
 
+import numpy as np
 import pytest
 
 from teleop_net import config
 from teleop_net.config import RealtimeConf
 from teleop_net.errors import InputError
-from teleop_net.runtime.fidelity import verdict
+from teleop_net.runtime.fidelity import shared_misses, verdict
 from teleop_net.cli.runtime import run_exit_status
 
 from proc_helpers import TN, run_cli
@@ -76,7 +77,8 @@ def test_tolerances_come_from_the_site_and_calibration_explains_a_bad_machine(tm
 @pytest.mark.parametrize("field, value, words", [
     ("max_miss_frac", "2.0", "not a fraction"), ("max_late_frac", "-0.1", "not a fraction"),
     ("max_lateness_p99_ms", "0", "must be finite and > 0"),
-    ("max_delay_error_p99_ms", '"x"', "expected a number")])
+    ("max_delay_error_p99_ms", '"x"', "expected a number"),
+    ("canary", "1", "expected true or false")])
 def test_bad_tolerances_are_refused_with_one_line(tmp_path, field, value, words):
     site = tmp_path / "s.toml"
     site.write_text(f'name = "s"\n[realtime]\n{field} = {value}\n')
@@ -104,6 +106,60 @@ def test_calibrate_command_reports_a_bare_loop():
     assert st["ticks"] == 300 and 0 <= st["misses"] <= 300
     assert st["lateness_p50_us"] <= st["lateness_p99_us"] <= st["lateness_max_us"]
     assert st["sched_fifo"] is False
+
+
+def test_misses_the_canary_shared_are_the_machines_and_the_rest_the_sides_own():
+    P = 1_000_000
+    can = np.full(1000, 50_000)
+    lat = np.full(1000, 80_000)
+    can[100] = 5 * P                            # the machine stalls 5 ms at tick 100
+    lat[100:106] = [5.1 * P, 4.2 * P, 3.3 * P, 2.4 * P, 1.5 * P, 0.6 * P]  # the side's catch-up
+    lat[300] = 1.6 * P                          # the side alone is late (canary quiet)
+    can[500], lat[500] = 0.3 * P, 1.2 * P       # a canary blip too small to excuse it
+    lat[700] = 1.3 * P                          # a stall that ended long before
+    can[650] = 2 * P
+    assert shared_misses(lat, can, P) == (5, 3)
+    assert shared_misses(lat, can[:400], P) == (5, 3)   # beyond the canary's ticks: own
+
+
+def test_verdict_names_the_machine_or_the_side_from_the_canary():
+    slow = _side(miss_frac=0.2, misses=2000)
+    stalled = {"ticks": 10000, "misses": 1900, "miss_frac": 0.19, "lateness_p99_us": 9000.0,
+               "sides": {"slave": {"misses_shared": 1800, "misses_own": 200,
+                                   "own_miss_frac": 0.02}}}
+    v = verdict(_roles(slave=slow), RealtimeConf(), canary=stalled)
+    assert not v["faithful"] and "1800 of its misses shared" in v["reason"]
+    assert "the machine stalled" in v["reason"] and "\n" not in v["reason"]
+    assert v["roles"]["slave"]["misses_own"] == 200
+    assert v["roles"]["slave"]["miss_ratio_vs_canary"] == pytest.approx(0.2 / 0.19)
+    assert "sides" not in v["canary"] and v["canary"]["miss_frac"] == 0.19
+    quiet = {"ticks": 10000, "misses": 3, "miss_frac": 0.0003, "lateness_p99_us": 150.0,
+             "sides": {"slave": {"misses_shared": 3, "misses_own": 1997,
+                                 "own_miss_frac": 0.1997}}}
+    v = verdict(_roles(slave=slow), RealtimeConf(), canary=quiet)
+    assert "this side disturbed itself" in v["reason"]
+
+
+def test_canary_starts_on_the_runs_start_instant_and_saves_its_lateness(tmp_path):
+    start = tmp_path / "start.json"
+    out = tmp_path / "canary.lateness_ns.npy"
+    t_start = time.time() + 1.0
+    p = subprocess.Popen([*TN, "calibrate", "--seconds", "0.2", "--no-fifo", "--json",
+                          "--start-file", str(start), "--lateness-out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.3)
+    start.write_text(json.dumps({"t_start_wall": t_start}))
+    so, se = p.communicate(timeout=120)
+    t_done = time.time()
+    assert p.returncode == 0, se
+    assert t_done >= t_start + 0.2                      # waited for the common instant
+    assert json.loads(so)["ticks"] == 200 and np.load(out).shape == (200,)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    r = subprocess.run([*TN, "calibrate", "--seconds", "0.1", "--no-fifo",
+                        "--start-file", str(bad)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "t_start_wall" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
 
 
 HOG = r"""
@@ -162,6 +218,11 @@ async def test_a_run_starved_by_a_cpu_hog_says_it_was_not_faithful(tmp_path):
     assert f"teleop-net run: {reason}" in err
     for side in ("master", "slave"):
         assert s["fidelity"]["roles"][side]["miss_frac"] > s["fidelity"]["tolerances"]["max_miss_frac"]
+        # the bare loop beside the run (the canary) was starved as well: the machine's
+        f = s["fidelity"]["roles"][side]
+        assert f["misses_shared"] > f["misses_own"], f
+    assert s["fidelity"]["canary"]["miss_frac"] > s["fidelity"]["tolerances"]["max_miss_frac"]
+    assert "the machine stalled" in reason, reason
 
 
 def test_hold_releases_at_due_and_counts_only_real_lateness():

@@ -194,7 +194,25 @@ def run_exit_status(summary: dict) -> int:
 
 def cmd_calibrate(args) -> int:
     from ..runtime.fidelity import calibrate
-    st = calibrate(float(args.seconds), args.spin_us * 1e-6, not args.no_fifo, args.priority)
+    if not args.seconds > 0:
+        raise InputError("--seconds", str(args.seconds), "must be > 0")
+    start_wall = None
+    if args.start_file:
+        # the canary of a run: wait for the launcher's start.json, start on its instant
+        import time
+        f, t_end = Path(args.start_file), time.monotonic() + args.start_timeout
+        while not f.exists():
+            if time.monotonic() > t_end:
+                raise InputError(args.start_file, "t_start_wall",
+                                 f"no start file within {args.start_timeout:g} s")
+            time.sleep(0.01)
+        time.sleep(0.01)   # written in one call, but not atomically
+        try:
+            start_wall = float(json.loads(f.read_text())["t_start_wall"])
+        except (ValueError, KeyError, TypeError, OSError) as e:
+            raise InputError(args.start_file, "t_start_wall", f"unreadable: {e}") from None
+    st = calibrate(float(args.seconds), args.spin_us * 1e-6, not args.no_fifo, args.priority,
+                   start_wall=start_wall, lateness_out=args.lateness_out)
     if args.json:
         from .output import print_json
         print_json(st)
@@ -251,6 +269,15 @@ def _print_summary(s: dict) -> None:
     if cal:
         rows.append(("bare loop (1 s before) lateness p50 / p99 [us], misses",
                      f"{cal['lateness_p50_us']:.0f} / {cal['lateness_p99_us']:.0f}, {cal['misses']}"))
+    can = (s.get("fidelity") or {}).get("canary")
+    if can:
+        rows.append(("bare loop (beside the run) lateness p50 / p99 [us], misses",
+                     f"{can['lateness_p50_us']:.0f} / {can['lateness_p99_us']:.0f}, {can['misses']}"))
+        for role in ("master", "slave"):
+            f = ((s.get("fidelity") or {}).get("roles") or {}).get(role) or {}
+            if "misses_own" in f:
+                rows.append((f"{role} misses: shared with that loop / its own",
+                             f"{f['misses_shared']} / {f['misses_own']}"))
     rows.append(("exit codes", json.dumps(s.get("exit_codes"))))
     fid = s.get("fidelity") or {}
     rows.append(("faithful", "yes" if fid.get("faithful") else fid.get("reason", "?")))
@@ -335,6 +362,13 @@ def add_commands(sub, add_experiment_flags) -> None:
     p.add_argument("--priority", type=int, default=80)
     p.add_argument("--no-fifo", action="store_true")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--start-file", default=None, metavar="START_JSON",
+                   help="wait for a run's start.json and start on its t_start_wall (the "
+                        "canary beside a run: the roles' tick grid)")
+    p.add_argument("--start-timeout", type=float, default=300.0, metavar="S",
+                   help="with --start-file: give up after S s (300)")
+    p.add_argument("--lateness-out", default=None, metavar="NPY",
+                   help="save each tick's lateness [ns] there")
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("dash", help="live dashboard of a running job (until Ctrl-C)")

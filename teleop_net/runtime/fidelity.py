@@ -17,6 +17,15 @@ defaults stated there). A run beyond any of them has ``ok`` false and one line s
 :class:`~teleop_net.runtime.rtloop.DeadlineLoop` (no kernel, no transport) run for 1 s just before
 the roles start, with the roles' scheduling: it tells a machine that cannot hold 1 kHz
 apart from a run that disturbed itself.
+
+A 1 s calibration sees few of the VM's stalls (this 2-vCPU VM pauses everything for 1-15
+ms a few times in 10 s; a bare loop alone misses 0.2-1.2 % of its deadlines over 10 s,
+from run to run). So a one-host run also runs the *canary* (``[realtime] canary``, on by
+default): the same bare loop, in its own process with the roles' scheduling, for the
+whole run, on the roles' tick grid (it starts at the run's common start instant). Each
+side's misses are then split into those the canary shared, the machine's (:func:`shared_misses`),
+and the side's own; the verdict names the machine when the canary was beyond the
+tolerances too.
 """
 
 from __future__ import annotations
@@ -30,18 +39,32 @@ SIDES = ("master", "slave")
 
 
 def calibrate(seconds: float = 1.0, spin_s: float = 200e-6, sched_fifo: bool = True,
-              priority: int = 80) -> dict:
-    """Run a bare 1 kHz deadline loop for ``seconds`` in this process; its stats."""
+              priority: int = 80, start_wall: float | None = None,
+              lateness_out: str | None = None) -> dict:
+    """Run a bare 1 kHz deadline loop for ``seconds`` in this process; its stats.
+
+    ``start_wall``: tick 0 is due at this wall-clock instant (the run's common start, as
+    the roles compute it), else now. ``lateness_out``: save each tick's lateness [ns]
+    there (``.npy``, as the roles' ``<role>.lateness_ns.npy``)."""
+    import time
+
+    import numpy as np
+
     from .rtloop import DeadlineLoop, try_sched_fifo
     warn = try_sched_fifo(priority) if sched_fifo else "SCHED_FIFO disabled"
     n = int(round(seconds * 1000))
     loop = DeadlineLoop(1e-3, spin_s, n)
-    loop.start()
+    t0_ns = None
+    if start_wall is not None:
+        t0_ns = time.perf_counter_ns() + int(max(start_wall - time.time(), 0.0) * 1e9)
+    loop.start(t0_ns)
     for _ in range(n):
         loop.wait()
     st = loop.stats()
     st.pop("stalls", None)
     st["sched_fifo"] = warn is None
+    if lateness_out:
+        np.save(lateness_out, loop.lateness_ns[:loop.k])
     return st
 
 
@@ -61,6 +84,76 @@ def calibrate_subprocess(seconds: float, spin_s: float, sched_fifo: bool, priori
         return None
 
 
+CANARY_JSON = "canary.json"
+CANARY_LATENESS = "canary.lateness_ns.npy"
+
+
+def canary_cmd(run_dir, seconds: float, spin_s: float, sched_fifo: bool,
+               priority: int) -> list[str]:
+    """The canary's command line: ``teleop-net calibrate`` waiting for the run's
+    ``start.json`` (its common start instant), then ``seconds`` of bare loop; its JSON on
+    stdout, its lateness in ``run_dir/canary.lateness_ns.npy``."""
+    from pathlib import Path
+    d = Path(run_dir)
+    args = [sys.executable, "-m", "teleop_net.cli", "calibrate", "--seconds", f"{seconds:g}",
+            "--spin-us", str(int(round(spin_s * 1e6))), "--priority", str(priority),
+            "--start-file", str(d / "start.json"),
+            "--lateness-out", str(d / CANARY_LATENESS), "--json"]
+    if not sched_fifo:
+        args.append("--no-fifo")
+    return args
+
+
+def shared_misses(lateness_ns, canary_ns, period_ns: int = 1_000_000,
+                  lookback: int = 100) -> tuple[int, int]:
+    """``(shared, own)``: a side's misses split by whether the canary was stalled then.
+
+    Canary tick j started ``L_j`` late: nothing at the roles' priority could run on this
+    machine from its due instant ``j * period`` for about ``L_j``. A side's miss at tick
+    k is *shared* (the machine's) when such a stall (``L_j`` over half a period, ``j`` up
+    to ``lookback`` ticks before k and at most one after) lasted until at least one period
+    before k was due: ``L_j >= (k - j - 1) * period``; the catch-up ticks after a stall
+    count with it. The rest are the side's *own*. Ticks the canary did not run are own."""
+    import numpy as np
+    lat = np.asarray(lateness_ns)
+    can = np.asarray(canary_ns)
+    miss = np.flatnonzero(lat > period_ns)
+    shared = 0
+    for k in miss:
+        lo, hi = max(0, k - lookback), min(len(can), k + 2)
+        if hi <= lo:
+            continue
+        j = np.arange(lo, hi)
+        L = can[lo:hi]
+        if np.any((L > period_ns // 2) & (L >= (k - j - 1) * period_ns)):
+            shared += 1
+    return int(shared), int(len(miss) - shared)
+
+
+def canary_figures(run_dir) -> dict | None:
+    """The canary's stats from ``run_dir`` and, per side, its misses split into
+    ``misses_shared`` / ``misses_own`` (:func:`shared_misses`); None without a canary."""
+    from pathlib import Path
+
+    import numpy as np
+    d = Path(run_dir)
+    try:
+        st = json.loads((d / CANARY_JSON).read_text())
+        can = np.load(d / CANARY_LATENESS)
+    except (OSError, ValueError):
+        return None
+    split = {}
+    for side in SIDES:
+        try:
+            lat = np.load(d / f"{side}.lateness_ns.npy")
+        except (OSError, ValueError):
+            continue
+        sh, own = shared_misses(lat, can)
+        split[side] = {"misses_shared": sh, "misses_own": own,
+                       "own_miss_frac": own / len(lat) if len(lat) else None}
+    return {**st, "sides": split}
+
+
 def _side_figures(rs: dict) -> dict:
     consumed = rs.get("rx_consumed") or 0
     return {
@@ -73,23 +166,44 @@ def _side_figures(rs: dict) -> dict:
     }
 
 
-def verdict(roles: dict, tol, calibration: dict | None = None) -> dict:
+def _beyond(st: dict | None, tol) -> bool:
+    """Was a bare loop's ``st`` (calibration or canary) itself beyond the loop tolerances?"""
+    return bool(st) and (st.get("miss_frac", 0) > tol.max_miss_frac
+                         or st.get("lateness_p99_us", 0) / 1e3 > tol.max_lateness_p99_ms)
+
+
+def verdict(roles: dict, tol, calibration: dict | None = None,
+            canary: dict | None = None) -> dict:
     """The fidelity verdict of a run from its roles' summaries and the site's tolerances
-    (:class:`~teleop_net.config.RealtimeConf`)."""
+    (:class:`~teleop_net.config.RealtimeConf`); ``canary``: :func:`canary_figures`."""
     reasons = []
     figures = {}
+    split = (canary or {}).get("sides", {})
     for side in SIDES:
         rs = (roles or {}).get(side)
         if not rs:
             reasons.append(f"{side}: no summary")
             continue
         f = figures[side] = _side_figures(rs)
+        if side in split:
+            f.update(split[side])
+            if canary.get("miss_frac") is not None and f["miss_frac"] is not None:
+                f["miss_ratio_vs_canary"] = (f["miss_frac"] / canary["miss_frac"]
+                                             if canary["miss_frac"] > 0 else None)
+        loop_reasons = []
         if f["miss_frac"] is not None and f["miss_frac"] > tol.max_miss_frac:
-            reasons.append(f"{side} missed {100 * f['miss_frac']:.1f} % of its deadlines "
-                           f"(tolerance {100 * tol.max_miss_frac:g} %)")
+            loop_reasons.append(f"{side} missed {100 * f['miss_frac']:.1f} % of its deadlines "
+                                f"(tolerance {100 * tol.max_miss_frac:g} %)")
         if f["lateness_p99_ms"] is not None and f["lateness_p99_ms"] > tol.max_lateness_p99_ms:
-            reasons.append(f"{side} tick lateness p99 {f['lateness_p99_ms']:.1f} ms "
-                           f"(tolerance {tol.max_lateness_p99_ms:g} ms)")
+            loop_reasons.append(f"{side} tick lateness p99 {f['lateness_p99_ms']:.1f} ms "
+                                f"(tolerance {tol.max_lateness_p99_ms:g} ms)")
+        if loop_reasons and side in split:
+            who = ("the machine stalled" if _beyond(canary, tol)
+                   else "this side disturbed itself")
+            loop_reasons[-1] += (f" [{f['misses_shared']} of its misses shared with the bare "
+                                 f"loop beside the run, which missed "
+                                 f"{100 * canary['miss_frac']:.1f} %: {who}]")
+        reasons.extend(loop_reasons)
         if (f["rx_delay_error_p99_ms"] is not None   # (1e-9 ms: the tick's float round-off)
                 and f["rx_delay_error_p99_ms"] > tol.max_delay_error_p99_ms + 1e-9):
             reasons.append(f"{side} saw delays off by {f['rx_delay_error_p99_ms']:.2f} ms p99 "
@@ -116,11 +230,11 @@ def verdict(roles: dict, tol, calibration: dict | None = None) -> dict:
         "tolerances": {k: getattr(tol, k) for k in (
             "max_miss_frac", "max_lateness_p99_ms", "max_delay_error_p99_ms", "max_late_frac")},
         "calibration": calibration,
+        "canary": ({k: v for k, v in canary.items() if k != "sides"} if canary else None),
     }
     if calibration and reasons:
         c = calibration
-        if c.get("miss_frac", 0) > tol.max_miss_frac or \
-                c.get("lateness_p99_us", 0) / 1e3 > tol.max_lateness_p99_ms:
+        if _beyond(c, tol):
             out["reason"] += (f" (the bare loop alone: {100 * c['miss_frac']:.1f} % misses, "
                               f"p99 {c['lateness_p99_us'] / 1e3:.1f} ms: this machine cannot "
                               "hold 1 kHz now)")

@@ -211,6 +211,7 @@ def _run_local(req: LocalRun, exp, run_id: str, site, hub_role: str) -> dict:
                                        rt.priority)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
+    canary: dict = {}
 
     def spawn():
         for role in ROLES:
@@ -218,6 +219,14 @@ def _run_local(req: LocalRun, exp, run_id: str, site, hub_role: str) -> dict:
             procs[role] = subprocess.Popen(
                 _child_cmd(role, req, run_id, run_dir, site_path), stdout=logs[role],
                 stderr=subprocess.STDOUT, start_new_session=True)
+        if rt.canary:
+            # the bare loop beside the roles for the whole run (teleop_net.runtime.fidelity)
+            from .fidelity import CANARY_JSON, canary_cmd
+            logs["canary"] = open(run_dir / CANARY_JSON, "wb")
+            canary["proc"] = subprocess.Popen(
+                canary_cmd(run_dir, float(req.duration), rt.spin_us * 1e-6,
+                           rt.sched_fifo and not req.no_fifo, rt.priority),
+                stdout=logs["canary"], stderr=subprocess.DEVNULL, start_new_session=True)
 
     def respawn(role: str) -> subprocess.Popen:
         """A new process of ``role`` joining the run (only the link can)."""
@@ -231,11 +240,14 @@ def _run_local(req: LocalRun, exp, run_id: str, site, hub_role: str) -> dict:
                           dash=req.dash, netem=req.netem,
                           faults=faults, respawn=respawn, attach=register,
                           calibration=calibration, mcap=req.mcap,
-                          role=hub_role)
+                          role=hub_role, canary=canary)
         ok = bool(summary.get("ok"))
         return summary
     finally:
         _stop_all(procs)
+        if canary.get("proc") is not None and canary["proc"].poll() is None:
+            canary["proc"].kill()
+            canary["proc"].wait()
         for f in logs.values():
             f.close()
         if "entry" in reg:
@@ -312,7 +324,7 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
             netem: str | None = None, alive_timeout_s: float = ALIVE_TIMEOUT_S,
             faults=(), respawn=None, attach=None,
             calibration: dict | None = None, mcap: str | None = None,
-            role: str = "dash") -> dict:
+            role: str = "dash", canary: dict | None = None) -> dict:
     """Wait for the roles' liveliness, start them together, watch, stop, merge.
 
     With ``procs`` (the launcher's children) the run ends when they have exited; without
@@ -404,12 +416,29 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
     from .fidelity import verdict
     summary["completed"] = (not interrupted and all(c == 0 for c in codes.values())
                             and "metrics" in summary)
-    summary["fidelity"] = verdict(summary.get("roles"), site.realtime, calibration)
+    summary["fidelity"] = verdict(summary.get("roles"), site.realtime, calibration,
+                                  _canary_result(canary, run_dir, interrupted))
     summary["ok"] = summary["completed"] and summary["fidelity"]["faithful"]
     if mcap is not None:
         summary["mcap"] = export_mcap(run_dir, mcap or None)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return summary
+
+
+def _canary_result(canary: dict | None, run_dir: Path, interrupted: bool) -> dict | None:
+    """The canary's figures once it has finished (it runs the run's duration from the
+    common start); none for a run cut short."""
+    p = (canary or {}).get("proc")
+    if p is None:
+        return None
+    try:
+        p.wait(timeout=0.1 if interrupted else 5.0)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+        return None
+    from .fidelity import canary_figures
+    return canary_figures(run_dir)
 
 
 def export_mcap(run_dir: Path, path=None) -> dict:
