@@ -225,13 +225,16 @@ def _wait_for(pred, timeout_s: float, what: str, proc=None) -> None:
 
 
 def run_full(duration: float, fifo: bool, spin_us: int, tmp: Path, tag: str,
-             dash: bool = True, bare_alongside: bool = True) -> dict:
+             dash: bool = True, bare_alongside: bool = True, site_path: str | None = None,
+             dashes: int = 1) -> dict:
     run_id = f"bench-{tag}-{os.getpid()}"
     runs_dir = tmp / "runs"
     run_dir = runs_dir / run_id
     la0 = loadavg()
     cmd = [PY, "-m", "teleop_net.cli", "run", "--no-dash", "--duration", f"{duration:g}",
            "--profile", "slow_varying", "--run-id", run_id, "--runs-dir", str(runs_dir), "--json"]
+    if site_path:
+        cmd += ["--site", site_path]
     if not fifo:
         cmd.append("--no-fifo")
     launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -240,18 +243,23 @@ def run_full(duration: float, fifo: bool, spin_us: int, tmp: Path, tag: str,
     reader = threading.Thread(target=lambda: out_buf.append(launcher.stdout.read()), daemon=True)
     reader.start()
     dash_p = None
+    dash_ps: list = []
     bare_p = bare_out = None
     sampler = Sampler({})
     ps = ""
     try:
         site = run_dir / "site.toml"
         _wait_for(site.exists, 60, "site.toml", launcher)
+        dash_ps = []
         if dash:
             dash_cmd = f"{PY} -m teleop_net.cli dash --site {site}"
-            dash_p = subprocess.Popen(["script", "-q", "-c", dash_cmd, "/dev/null"],
-                                      stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL, start_new_session=True,
-                                      env={**os.environ, "COLUMNS": "160", "LINES": "50"})
+            for _ in range(dashes):
+                dash_ps.append(subprocess.Popen(
+                    ["script", "-q", "-c", dash_cmd, "/dev/null"],
+                    stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL, start_new_session=True,
+                    env={**os.environ, "COLUMNS": "160", "LINES": "50"}))
+            dash_p = dash_ps[0]
 
         def ready(role):
             p = run_dir / f"{role}.log"
@@ -288,16 +296,18 @@ def run_full(duration: float, fifo: bool, spin_us: int, tmp: Path, tag: str,
         launcher.wait(timeout=120)
     finally:
         sampler.stop_evt.set()
-        if dash_p is not None and dash_p.poll() is None:
+        for dp in dash_ps:
+            if dp.poll() is not None:
+                continue
             try:
-                os.killpg(dash_p.pid, signal.SIGINT)
-                dash_p.wait(5)
+                os.killpg(dp.pid, signal.SIGINT)
+                dp.wait(5)
             except (ProcessLookupError, subprocess.TimeoutExpired):
                 try:
-                    os.killpg(dash_p.pid, signal.SIGKILL)
+                    os.killpg(dp.pid, signal.SIGKILL)
                 except ProcessLookupError:
                     pass
-                dash_p.wait()
+                dp.wait()
         if launcher.poll() is None:
             os.killpg(launcher.pid, signal.SIGINT)
             launcher.wait(30)
@@ -307,7 +317,12 @@ def run_full(duration: float, fifo: bool, spin_us: int, tmp: Path, tag: str,
     for role in ("master", "slave", "link"):
         p = run_dir / f"{role}.summary.json"
         roles[role] = json.loads(p.read_text()) if p.exists() else None
+    try:
+        fid = json.loads((run_dir / "summary.json").read_text()).get("fidelity") or {}
+    except (OSError, ValueError):
+        fid = {}
     res = {"run_dir": str(run_dir), "launcher_rc": launcher.returncode, "roles": roles,
+           "fidelity": fid,
            "sampler": sampler.result(), "load_start": la0, "load_end": la1,
            "ps_threads": _ps_summary(ps, run_id) if ps else None,
            "delay": delay_errors(run_dir, duration)}
@@ -502,6 +517,8 @@ def summarize(all_res: dict, args) -> dict:
                 "ticks")
         rows = {"bare alone": [r["bare"] for r in reps],
                 "bare alongside": [r["full"].get("bare_alongside") or {} for r in reps],
+                "canary (the run's own)": [(r["full"].get("fidelity") or {}).get("canary") or {}
+                                           for r in reps],
                 "master": [r["full"]["roles"].get("master") or {} for r in reps],
                 "slave": [r["full"]["roles"].get("slave") or {} for r in reps]}
         m["lateness"] = {name: {k: _med([x.get(k) for x in xs]) for k in keys}
@@ -564,6 +581,7 @@ def print_tables(s: dict) -> str:
                   and (r["miss_frac"] or 0) <= 1e-3)
             label = {"bare alone": "(a) bare loop alone",
                      "bare alongside": "(c) bare loop during (b)",
+                     "canary (the run's own)": "(b) the run's canary",
                      "master": "(b) master", "slave": "(b) slave"}[name]
             L.append(f"| {mode} | {label} | {_f(r['ticks'], '.0f')} | {_f(r['lateness_p50_us'])} "
                      f"| {_f(r['lateness_p99_us'])} | {_f(r['lateness_max_us'])} "
@@ -652,6 +670,9 @@ def main(argv=None) -> int:
     ap.add_argument("--probe-n", type=int, default=10000)
     ap.add_argument("--probe-rate", type=float, default=500.0)
     ap.add_argument("--no-dash", action="store_true", help="no dashboard in (b)")
+    ap.add_argument("--dashes", type=int, default=1,
+                    help="'teleop-net dash' processes watching (b) (the issue's: 2)")
+    ap.add_argument("--site", default=None, help="site TOML for the run (b)")
     ap.add_argument("--skip-probes", action="store_true")
     ap.add_argument("--json-out", default=None)
     ap.add_argument("--md-out", default=None)
@@ -675,7 +696,8 @@ def main(argv=None) -> int:
                 bare = run_bare(args.duration, fifo, args.spin_us, tmp, tag)
                 print(f"# {tag}: full run + dash + bare loop", file=sys.stderr)
                 full = run_full(args.duration, fifo, args.spin_us, tmp, tag,
-                                dash=not args.no_dash)
+                                dash=not args.no_dash, site_path=args.site,
+                                dashes=args.dashes)
                 all_res["modes"].setdefault(mode, []).append({"bare": bare, "full": full})
             if not args.skip_probes:
                 print(f"# rep {rep}: latency probes", file=sys.stderr)

@@ -37,11 +37,13 @@ path), so a host holds only the keys of the roles it runs.
     [experiment]  controller, profile, scenario (str), duration_s (float > 0), seed (int >= 0),
                   operator (str: sine,... | push,... | moves,... | file:PATH; absent = the
                   scenario's: sine for free, push for contact)
-    [link]        netem (str, netem-style spec; absent = none), order (str)
+    [link]        netem (str, netem-style spec; absent = none), order (str), poll_us
+                  (int, 50..5000: the link's arrival poll grid, 500)
     [[bridge]]    src (key expression), dst (key prefix), profile (spec), netem (spec):
                   one rule of ``teleop-net link`` in bridge mode (teleop_net.runtime.bridge)
     [realtime]    sched_fifo (bool), spin_us (int, 0..999), priority (int, 1..99),
-                  canary (bool, true: a bare loop beside a one-host run's roles);
+                  canary (bool, true: a bare loop beside a one-host run's roles),
+                  link_priority (int, 0..99; 0: priority - 1, or + 5 with a spin);
                   fidelity tolerances (teleop_net.runtime.fidelity): max_miss_frac (0.05),
                   max_lateness_p99_ms (20), max_delay_error_p99_ms (1), max_late_frac (0.001)
 """
@@ -178,6 +180,7 @@ class ExperimentConf:
 class LinkConf:
     netem: str | None = None   # netem-style spec (teleop_net.model.netem); None: no impairment
     order: str = "fifo"        # delivery order policy (teleop_net.model.netem.ORDERS)
+    poll_us: int = 500         # the link polls its arrivals on this grid [us] (releases: exact)
 
 
 @dataclass(frozen=True)
@@ -200,6 +203,14 @@ class RealtimeConf:
     spin_us: int = 0           # busy-wait this long before each deadline [us] (0: sleep only)
     priority: int = 80         # SCHED_FIFO priority, 1..99
     canary: bool = True        # one-host run: a bare loop beside the roles for the whole run
+    link_priority: int = 0     # the link's SCHED_FIFO priority; 0: priority - 1 (spin_us 0),
+    #                            else priority + 5 (it must preempt the sides' spin-waits)
+
+    def link_fifo_priority(self) -> int:
+        """The link's (and a probe end's) SCHED_FIFO priority."""
+        if self.link_priority:
+            return self.link_priority
+        return max(1, self.priority - 1) if self.spin_us == 0 else min(99, self.priority + 5)
     # fidelity tolerances (teleop_net.runtime.fidelity): a run beyond any of them is not faithful
     max_miss_frac: float = 0.05          # ticks started more than one period late, per side
     max_lateness_p99_ms: float = 20.0    # 99th percentile of a side's tick lateness [ms]
@@ -569,12 +580,14 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
         "link": lambda w, x: LinkConf(**_fields(v, w, x, {
             "netem": lambda w2, y: (v.parsed(w2, y.strip(), _parse_netem) if v.str_(w2, y, empty=True).strip()
                                     else None),
-            "order": lambda w2, y: v.choice(w2, y, ORDERS)})),
+            "order": lambda w2, y: v.choice(w2, y, ORDERS),
+            "poll_us": lambda w2, y: v.int_(w2, y, 50, 5000)})),
         "realtime": lambda w, x: RealtimeConf(**_fields(v, w, x, {
             "sched_fifo": v.bool_,
             "spin_us": lambda w2, y: v.int_(w2, y, 0, 999),
             "priority": lambda w2, y: v.int_(w2, y, 1, 99),
             "canary": v.bool_,
+            "link_priority": lambda w2, y: v.int_(w2, y, 0, 99),
             "max_miss_frac": lambda w2, y: _fraction(v, w2, y),
             "max_lateness_p99_ms": lambda w2, y: v.float_(w2, y, positive=True),
             "max_delay_error_p99_ms": lambda w2, y: v.float_(w2, y, positive=True),

@@ -166,7 +166,7 @@ HOG = r"""
 import os, sys, time
 cpu, start, bursts, burst_s = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
 os.sched_setaffinity(0, {cpu})
-os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(95))   # above the roles (80, 85)
+os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(95))   # above the roles (80) and the link (79)
 time.sleep(max(0.0, start - time.time()))
 for i in range(bursts):
     t_end = start + i + burst_s
@@ -187,7 +187,7 @@ def _fifo_available() -> str | None:
 
 @pytest.mark.slow
 async def test_a_run_starved_by_a_cpu_hog_says_it_was_not_faithful(tmp_path):
-    """Two SCHED_FIFO hogs (one per CPU, priority 95 > the roles' 80/85) take 350 ms of
+    """Two SCHED_FIFO hogs (one per CPU, priority 95 > the roles' 80 and the link's 79) take 350 ms of
     every second for 4 s of a 7 s run: the run completes, but reports ``ok`` false with
     the reason (the sides' misses) and exits 3."""
     why = _fifo_available()

@@ -107,7 +107,7 @@ def cmd_bridge(args, site, profile=None) -> int:
     duration = None if args.duration is None else site.experiment.duration_s
     summary = run_bridge(site, rules, int(seed), duration_s=duration,
                          sched_fifo=site.realtime.sched_fifo and not args.no_fifo,
-                         priority=min(99, site.realtime.priority + 5))
+                         priority=site.realtime.link_fifo_priority())
     if args.json:
         from .output import print_json
         print_json(summary)
@@ -133,7 +133,8 @@ def cmd_link(args) -> int:
     seed = netem.seed if netem and netem.seed is not None else site.experiment.seed
     opts = LinkOptions(out_dir=_out_dir(args, site), duration_s=site.experiment.duration_s,
                        sched_fifo=site.realtime.sched_fifo and not args.no_fifo,
-                       priority=min(99, site.realtime.priority + 5),  # preempts the sides' spin-waits
+                       priority=site.realtime.link_fifo_priority(),
+                       poll_s=site.link.poll_us * 1e-6,
                        join=args.join or args.t_start_wall is not None,
                        t_start_wall=args.t_start_wall)
     summary = run_link(site, prof, netem, int(seed), opts)

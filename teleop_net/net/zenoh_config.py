@@ -64,16 +64,27 @@ def _security_dict(site: SiteConfig, role: str, mode: str) -> dict:
     return out
 
 
+# The transmission queue of the samples' priority (REAL_TIME), in batches. Samples are
+# express (one batch each) with congestion control BLOCK, so zenoh's default of 2 means a
+# third put waits for zenoh's tx thread to send the first: on a loaded 2-core machine that
+# thread (an ordinary one, behind three SCHED_FIFO loops) is often late, and the 1 kHz loop
+# stalled in put for up to 17 ms (p999 3 ms, BENCHMARKS.md). 16, zenoh's largest, lets a
+# loop run 16 ticks ahead of its tx thread before it waits.
+TX_QUEUE_REAL_TIME = 16
+
+
 def zenoh_config_dict(site: SiteConfig, role: str) -> dict:
     """The zenoh config of ``role``'s session as a dict (see :func:`zenoh_config_json`):
-    mode, endpoints, scouting, then ``transport.link.tls`` ([tls]), ``transport.auth.usrpwd``
-    ([auth]) and ``access_control`` ([acl]), then ``[zenoh.raw]`` deep-merged last."""
+    mode, endpoints, scouting, the samples' tx queue (:data:`TX_QUEUE_REAL_TIME`), then
+    ``transport.link.tls`` ([tls]), ``transport.auth.usrpwd`` ([auth]) and
+    ``access_control`` ([acl]), then ``[zenoh.raw]`` deep-merged last."""
     mode, listen, connect = site.role(role)
     base = {
         "mode": mode,
         "listen": {"endpoints": list(listen)},
         "connect": {"endpoints": list(connect)},
         "scouting": {"multicast": {"enabled": site.zenoh.multicast_scouting}},
+        "transport": {"link": {"tx": {"queue": {"size": {"real_time": TX_QUEUE_REAL_TIME}}}}},
     }
     base = deep_merge(base, _security_dict(site, role, mode))
     return deep_merge(base, site.zenoh.raw)

@@ -51,7 +51,7 @@ from .rtloop import ControlListener, log, try_sched_fifo
 
 DIRS = ("m2s", "s2m")
 TELEMETRY_PERIOD_S = 0.05
-POLL_S = 200e-6           # longest wait between polls of the arrival queues [s]
+POLL_S = 500e-6           # the arrival queues are polled on this grid [s] ([link] poll_us)
 MAX_STAMP_SKEW_S = 10.0   # a send stamp further than this from the link's clock is not used [s]
 
 
@@ -62,6 +62,7 @@ class LinkOptions:
     sched_fifo: bool = True
     priority: int = 80
     spin_s: float = 0.0   # the release loop feeds observers only (the receivers hold): no spin
+    poll_s: float = POLL_S  # arrivals are polled on this grid (the run's clock); releases exact
     start_timeout_s: float = 180.0  # > the launcher's ALIVE_TIMEOUT_S (as node.START_TIMEOUT_S)
     telemetry: bool = True
     join: bool = False                 # enter a run already going (restart of the link)
@@ -278,6 +279,7 @@ def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dic
                                    convert=np.copy)
         status["state"] = "running"
         end = opts.duration_s + max_delay + 0.5
+        poll_ns = max(int(round(opts.poll_s * 1e9)), 10_000)
         next_tel = 0.0
         next_flush = 0.5
         while not stop_evt.is_set():
@@ -295,17 +297,22 @@ def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dic
             if opts.telemetry and now >= next_tel:
                 next_tel = now + TELEMETRY_PERIOD_S
                 tel.put(codec.encode_telemetry(_telemetry(now, dirs)))
-            # wait for the next release, polling the arrivals every POLL_S. Only the last
-            # spin_s before a release is a busy wait (sleep overshoots by ~60 us here); a
-            # poll is a plain sleep, so the link does not eat a core of a 2-core machine.
+            # wait for the next release or the next instant of the poll grid, whichever
+            # comes first. Arrivals only need forwarding before they are due (the lead), so
+            # a coarse grid costs the controllers nothing, and each wake-up costs the whole
+            # machine: at 1 kHz per direction, a 200 us poll took 0.36 CPU s per s on the
+            # link's FIFO thread (BENCHMARKS.md). Only the last spin_s before a release is
+            # a busy wait (sleep overshoots by ~60 us here); the rest is a plain sleep.
             nxt = min(d.next_release() for d in dirs)
-            now = (time.perf_counter_ns() - t0_ns) * 1e-9
+            now_ns = time.perf_counter_ns()
+            now = (now_ns - t0_ns) * 1e-9
+            nxt_poll = (int((now_ns - t0_ns) // poll_ns) + 1) * poll_ns * 1e-9
             if nxt - now <= opts.spin_s:
                 target_ns = t0_ns + int(nxt * 1e9)
                 while time.perf_counter_ns() < target_ns:
                     pass
             else:   # never sleep past (next release - spin_s)
-                time.sleep(min(POLL_S, nxt - now - opts.spin_s))
+                time.sleep(max(0.0, min(nxt_poll - now, nxt - now - opts.spin_s)))
         status["state"] = "done"
         for d in dirs:
             d.flush_log(final_only=False)

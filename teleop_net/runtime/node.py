@@ -30,10 +30,14 @@ from ..net import codec
 from .chunks import CHUNK_TICKS, ChunkWriter, merge_chunks
 from ..kernels.layout import (
     CS_N_CAP, CS_N_CHAN_ACT, CS_N_REJECT, CS_N_SAT, CS_N_SIDE_ACT, CS_N_VIOL, CS_SAFE,
-    PK_WIDTH, R_A, R_E, R_E_CHAN, R_NVIOL, R_E_SIDE, R_G_CHAN, R_G_SIDE, R_P_CHAN, R_P_CHAN_STAR, R_P_SIDE, R_P_SIDE_STAR, R_Q, R_RXAGE,
+    PK_WIDTH, R_A, R_E, R_E_CHAN, R_E_SIDE, R_G_CHAN, R_G_SIDE, R_P_CHAN, R_P_CHAN_STAR, R_P_SIDE, R_P_SIDE_STAR, R_Q, R_RXAGE,
     R_TEST, R_TEXT, R_TAU, REC_WIDTH, ROLE_MASTER, ROLE_SLAVE,
 )
 from ..kernels.side import side_tick
+from ..kernels.telemetry import (
+    TW_ACT_CHAN, TW_ACT_SIDE, TW_G_CHAN_MAX, TW_G_SIDE_MAX, TW_LATE_MAX_US, TW_LATE_P50_US,
+    TW_LATE_P99_US, TW_VIOL, TW_WIDTH, telemetry_window,
+)
 from .rtloop import ControlListener, DeadlineLoop, log, try_sched_fifo
 from ..kernels import delayline as dlk
 from ..kernels.layout import PK_SEQ, PK_TSEND
@@ -153,6 +157,8 @@ def warm_up(role_idx: int, exp: Experiment) -> float:
     for k in range(50):
         side_tick(k * exp.dt, s.state, s.params, rx, 0, tx, rec)
     blob = codec.encode_ahead(codec.encode_sample(tx, role_idx), 0.01)
+    telemetry_window(np.zeros((2, REC_WIDTH)), 0, 2, np.zeros(2, dtype=np.int64), 0, 2,
+                     np.zeros(TW_WIDTH))
     hold = Hold(1, exp.dt, 0.1)
     t_due, data = codec.decode_ahead(blob)
     codec.decode_sample(data, hold.row)
@@ -186,6 +192,7 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
     rec = np.zeros((n_ticks, REC_WIDTH))
     loop = DeadlineLoop(exp.dt, opts.spin_s, n_ticks)
     rejects: dict[str, int] = {}
+    tw = np.zeros(TW_WIDTH)         # the telemetry's window figures
     safe_log: list[dict] = []
     live = Liveness()
     status: dict = {"role": role, "state": "warming"}
@@ -283,7 +290,7 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
                 if opts.telemetry and k % TELEMETRY_EVERY == 0:
                     tel.put(codec.encode_telemetry(
                         _telemetry(role, k, t, rec, st.cs, loop, rejects, live, peer, safe,
-                                   safe_reason, hold)))
+                                   safe_reason, hold, tw)))
         finally:
             if ran % CHUNK_TICKS:
                 writer.submit(ran - ran % CHUNK_TICKS, ran)
@@ -312,12 +319,14 @@ def _cause(reason: str) -> str:
     return reason.split(" for ", 1)[0]
 
 
-def _telemetry(role, k, t, rec, cs, loop, rejects, live, peer, safe, reason, hold=None) -> dict:
-    """A 50 Hz snapshot for dashboards (plain numbers; last second's activity)."""
+def _telemetry(role, k, t, rec, cs, loop, rejects, live, peer, safe, reason, hold=None,
+               tw=None) -> dict:
+    """A 50 Hz snapshot for dashboards (plain numbers; last second's activity, reduced
+    by one kernel call, :func:`teleop_net.kernels.telemetry.telemetry_window`)."""
     row = rec[k]
-    lo = max(0, k - 999)
-    win = rec[lo:k + 1]
-    recent = loop.lateness_ns[max(0, loop.k - 1000):loop.k]
+    tw = np.zeros(TW_WIDTH) if tw is None else tw
+    telemetry_window(rec, max(0, k - 999), k + 1, loop.lateness_ns,
+                     max(0, loop.k - 1000), min(loop.k, len(loop.lateness_ns)), tw)
     return {
         "v": codec.SCHEMA_VERSION, "role": role, "t": t, "tick": k,
         "q": row[R_Q:R_Q + 3].tolist(), "e": row[R_E:R_E + 3].tolist(), "A": row[R_A],
@@ -326,15 +335,12 @@ def _telemetry(role, k, t, rec, cs, loop, rejects, live, peer, safe, reason, hol
         "P_chan": row[R_P_CHAN], "P_chan_star": row[R_P_CHAN_STAR], "G_chan": row[R_G_CHAN],
         "P_side": row[R_P_SIDE], "P_side_star": row[R_P_SIDE_STAR], "G_side": row[R_G_SIDE],
         "E_chan": row[R_E_CHAN], "E_side": row[R_E_SIDE],
-        "act_chan_1s": float(np.mean(win[:, R_G_CHAN] != 0.0)),
-        "act_side_1s": float(np.mean(win[:, R_G_SIDE] != 0.0)),
-        "G_chan_max_1s": float(np.max(np.abs(win[:, R_G_CHAN]))),
-        "G_side_max_1s": float(np.max(np.abs(win[:, R_G_SIDE]))),
-        "viol_1s": int(np.sum(win[:, R_NVIOL])),
+        "act_chan_1s": float(tw[TW_ACT_CHAN]), "act_side_1s": float(tw[TW_ACT_SIDE]),
+        "G_chan_max_1s": float(tw[TW_G_CHAN_MAX]), "G_side_max_1s": float(tw[TW_G_SIDE_MAX]),
+        "viol_1s": int(tw[TW_VIOL]),
         "rx_age": float(row[R_RXAGE]) if np.isfinite(row[R_RXAGE]) else -1.0,
-        "late_p50_us": float(np.percentile(recent, 50) / 1e3) if len(recent) else 0.0,
-        "late_p99_us": float(np.percentile(recent, 99) / 1e3) if len(recent) else 0.0,
-        "late_max_us": float(recent.max() / 1e3) if len(recent) else 0.0,
+        "late_p50_us": float(tw[TW_LATE_P50_US]), "late_p99_us": float(tw[TW_LATE_P99_US]),
+        "late_max_us": float(tw[TW_LATE_MAX_US]),
         "misses": int(loop.misses), "rejected": int(sum(rejects.values())),
         "peer_alive": bool(live.up(peer)), "link_alive": bool(live.up("link")),
         "safe": bool(safe), "safe_reason": reason if safe else "",

@@ -124,9 +124,9 @@ def one_host(site) -> bool:
 
 
 def _priority(site) -> int:
-    """SCHED_FIFO priority of a probe end: the link's (above the sides' loops), since the
-    arrival stamp is part of what is measured."""
-    return min(99, site.realtime.priority + 5)
+    """SCHED_FIFO priority of a probe end: the link's (``[realtime] link_priority``),
+    since the arrival stamp is part of what is measured."""
+    return site.realtime.link_fifo_priority()
 
 
 # ---- one end's clock and arrivals -------------------------------------------------------
