@@ -71,6 +71,7 @@ import itertools
 import json
 import math
 import os
+import sys
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -826,10 +827,43 @@ class _WarmPlugin:
     idempotent = True
 
     def setup(self, worker=None):
+        tune_malloc()
         warm_worker()
 
     def teardown(self, worker=None):
         pass
+
+
+# glibc mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+MMAP_THRESHOLD = 32 * 2**20    # glibc's largest: an experiment's arrays up to 32 MiB reuse the heap
+TRIM_THRESHOLD = 1 << 30       # keep freed heap memory (the next experiment needs it again)
+
+
+def tune_malloc() -> bool:
+    """Let a worker reuse its freed memory for the next experiment (glibc only; True if set).
+
+    dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536`` (its
+    ``distributed.nanny.pre-spawn-environ``, against fragmentation in long-lived workers).
+    Setting it also turns off glibc's dynamic mmap threshold, so every array above 128 kB
+    (an experiment's recordings: ~10 MB per side for 20 s) is a fresh ``mmap``, page-
+    faulted in as the simulation writes it and unmapped when freed: a worker spent more
+    CPU per experiment than the same call in a plain process (BENCHMARKS.md, "Sweeps").
+    This sets the mmap threshold to glibc's largest and the trim threshold to 1 GiB, in
+    this process, also on a cluster the user started (the worker plugin calls it)."""
+    import ctypes
+    import ctypes.util
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return (mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1
+            and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1)
 
 
 def warm_worker() -> float:

@@ -462,3 +462,37 @@ def test_sigkill_a_worker_mid_sweep_every_row_once(cluster, tmp_path):
     survivor = cluster.workers[1]
     assert survivor.poll() is None
     _assert_rows_equal_direct(rows[:2])
+
+
+TUNE_PROBE = r"""
+import json, resource, sys
+from teleop_net import sweep as sw
+from teleop_net.sim import make_experiment, run_experiment
+
+def faults_of_second_run():
+    run_experiment(make_experiment("proposed", "slow_varying", "free", 10.0, 0))
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    run_experiment(make_experiment("proposed", "slow_varying", "free", 10.0, 0))
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
+
+before = faults_of_second_run()
+tuned = sw.tune_malloc()
+after = faults_of_second_run()
+print(json.dumps({"before": before, "tuned": tuned, "after": after}))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc mallopt")
+def test_tuned_worker_reuses_its_memory_instead_of_faulting_it_in_again():
+    """A dask worker's environment (MALLOC_TRIM_THRESHOLD_=65536, from the nanny) makes
+    every recording a fresh mmap: the same 10 s experiment run twice faults its arrays in
+    again (thousands of page faults). After :func:`teleop_net.sweep.tune_malloc` (what the
+    worker plugin calls) the second run reuses the first one's memory."""
+    env = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "65536"}
+    r = subprocess.run([sys.executable, "-c", TUNE_PROBE], capture_output=True, text=True,
+                       timeout=300, env=env)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got["tuned"] is True
+    assert got["before"] > 2500, got   # 10 s of two recordings: ~3800 pages here
+    assert got["after"] < got["before"] / 5, got
