@@ -37,6 +37,14 @@ def as_structured(rec: np.ndarray) -> np.ndarray:
     return rec.view(REC_DTYPE).reshape(-1).copy()
 
 
+def structured_view(rec: np.ndarray) -> np.ndarray:
+    """(n, REC_WIDTH) C-contiguous float64 -> the same memory as a structured array (no
+    copy: what a chunk writer saves while the loop fills later rows)."""
+    assert rec.dtype == np.float64 and rec.ndim == 2 and rec.shape[1] == REC_WIDTH
+    assert rec.flags.c_contiguous
+    return rec.view(REC_DTYPE).reshape(-1)
+
+
 def as_plain(rec: np.ndarray) -> np.ndarray:
     """Structured recording -> (n, REC_WIDTH) float64 view."""
     return np.ascontiguousarray(rec).view(np.float64).reshape(len(rec), REC_WIDTH)

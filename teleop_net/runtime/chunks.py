@@ -1,7 +1,11 @@
 """Chunked recordings: a role writes its rows in fixed-size chunk files as it runs, so a
 killed role loses at most the chunk in progress (``CHUNK_TICKS`` ticks = 1 s at 1 kHz).
 
-Chunks are written by a background thread (the 1 kHz loop only hands over an index).
+Chunks are written by a background thread (the 1 kHz loop only hands over an index). A
+role's chunk is saved from a view of its rows (no copy: ``np.save`` then writes them with
+the GIL released), and the thread can run at a low SCHED_FIFO priority
+(``fifo_priority``): a writer holding the GIL while ordinary threads (zenoh's, a dashboard)
+kept it off the CPU held the 1 kHz loop up too, right after each chunk boundary.
 ``merge_chunks`` joins them into the role's ``<role>.npy`` (structured, see
 :mod:`teleop_net.observe.recording`), also after a crash. The link writes its per-packet log the same
 way (``link-g<generation>-<dir>-<i>.npy``, see :mod:`teleop_net.runtime.link`).
@@ -9,13 +13,14 @@ way (``link-g<generation>-<dir>-<i>.npy``, see :mod:`teleop_net.runtime.link`).
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 from pathlib import Path
 
 import numpy as np
 
-from ..observe.recording import REC_DTYPE, as_structured
+from ..observe.recording import REC_DTYPE, structured_view
 
 CHUNK_TICKS = 1000
 
@@ -25,11 +30,12 @@ class ChunkWriter:
     ``dir/chunks/<role>-<i:06d>.npy`` when told that chunk is complete."""
 
     def __init__(self, out_dir: Path, role: str, buf: np.ndarray, chunk: int = CHUNK_TICKS,
-                 convert=as_structured):
+                 convert=structured_view, fifo_priority: int | None = None):
         self.dir = Path(out_dir) / "chunks"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.role, self.buf, self.chunk = role, buf, chunk
         self.convert = convert
+        self.fifo_priority = fifo_priority
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.written = 0
         self.thread = threading.Thread(target=self._run, name=f"{role}-chunks", daemon=True)
@@ -41,6 +47,11 @@ class ChunkWriter:
         self.q.put((start, stop, start // self.chunk if index is None else index))
 
     def _run(self) -> None:
+        if self.fifo_priority:
+            try:   # this thread only (Linux: pid 0 is the calling thread)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.fifo_priority))
+            except (AttributeError, PermissionError, OSError):
+                pass
         while True:
             item = self.q.get()
             if item is None:

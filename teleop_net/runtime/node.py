@@ -212,7 +212,8 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
         sess.callback_subscriber(keys.control, control)
         sess.watch_liveliness(keys.alive_all, live.on_change, history=True)
         sess.queryable(keys.status(role), lambda: json.dumps(status).encode())
-        writer = ChunkWriter(opts.out_dir, role, rec)
+        writer = ChunkWriter(opts.out_dir, role, rec,
+                             fifo_priority=1 if opts.sched_fifo else None)
         # SCHED_FIFO for this (the loop's) thread only, after zenoh's threads exist
         warn = try_sched_fifo(opts.priority) if opts.sched_fifo else "SCHED_FIFO disabled"
         if warn:
