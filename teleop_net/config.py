@@ -38,11 +38,12 @@ path), so a host holds only the keys of the roles it runs.
                   operator (str: sine,... | push,... | moves,... | file:PATH; absent = the
                   scenario's: sine for free, push for contact)
     [link]        netem (str, netem-style spec; absent = none), order (str), poll_us
-                  (int, 50..5000: the link's arrival poll grid, 500)
+                  (int, 50..5000: the link's arrival poll grid, 200)
     [[bridge]]    src (key expression), dst (key prefix), profile (spec), netem (spec):
                   one rule of ``teleop-net link`` in bridge mode (teleop_net.runtime.bridge)
     [realtime]    sched_fifo (bool), spin_us (int, 0..999), priority (int, 1..99),
                   canary (bool, true: a bare loop beside a one-host run's roles),
+                  affinity (bool, false: master loop on the 1st CPU, slave on the 2nd),
                   link_priority (int, 0..99; 0: priority - 1, or + 5 with a spin);
                   fidelity tolerances (teleop_net.runtime.fidelity): max_miss_frac (0.05),
                   max_lateness_p99_ms (20), max_delay_error_p99_ms (1), max_late_frac (0.001)
@@ -180,7 +181,7 @@ class ExperimentConf:
 class LinkConf:
     netem: str | None = None   # netem-style spec (teleop_net.model.netem); None: no impairment
     order: str = "fifo"        # delivery order policy (teleop_net.model.netem.ORDERS)
-    poll_us: int = 500         # the link polls its arrivals on this grid [us] (releases: exact)
+    poll_us: int = 200         # the link polls its arrivals on this grid [us] (releases: exact)
 
 
 @dataclass(frozen=True)
@@ -203,6 +204,8 @@ class RealtimeConf:
     spin_us: int = 0           # busy-wait this long before each deadline [us] (0: sleep only)
     priority: int = 80         # SCHED_FIFO priority, 1..99
     canary: bool = True        # one-host run: a bare loop beside the roles for the whole run
+    affinity: bool = False     # pin the master's loop thread to the first CPU, the slave's to
+    #                            the second (the link, zenoh's threads, the canary: free)
     link_priority: int = 0     # the link's SCHED_FIFO priority; 0: priority - 1 (spin_us 0),
     #                            else priority + 5 (it must preempt the sides' spin-waits)
 
@@ -587,6 +590,7 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
             "spin_us": lambda w2, y: v.int_(w2, y, 0, 999),
             "priority": lambda w2, y: v.int_(w2, y, 1, 99),
             "canary": v.bool_,
+            "affinity": v.bool_,
             "link_priority": lambda w2, y: v.int_(w2, y, 0, 99),
             "max_miss_frac": lambda w2, y: _fraction(v, w2, y),
             "max_lateness_p99_ms": lambda w2, y: v.float_(w2, y, positive=True),

@@ -78,7 +78,8 @@ def test_tolerances_come_from_the_site_and_calibration_explains_a_bad_machine(tm
     ("max_miss_frac", "2.0", "not a fraction"), ("max_late_frac", "-0.1", "not a fraction"),
     ("max_lateness_p99_ms", "0", "must be finite and > 0"),
     ("max_delay_error_p99_ms", '"x"', "expected a number"),
-    ("canary", "1", "expected true or false")])
+    ("canary", "1", "expected true or false"), ("affinity", "\"yes\"", "expected true or false"),
+    ("link_priority", "100", "between 0 and 99")])
 def test_bad_tolerances_are_refused_with_one_line(tmp_path, field, value, words):
     site = tmp_path / "s.toml"
     site.write_text(f'name = "s"\n[realtime]\n{field} = {value}\n')
@@ -253,3 +254,21 @@ def test_hold_releases_at_due_and_counts_only_real_lateness():
     st = h.stats()
     assert st["rx_consumed"] == 3 and st["rx_late"] == 1
     assert abs(st["rx_delay_error_max_ms"] - 2.0) < 1e-9
+
+
+def test_pinning_moves_only_the_loop_thread():
+    import threading
+    from teleop_net.runtime.rtloop import pin_loop_thread
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("needs two CPUs")
+    seen = {}
+
+    def loop_thread():
+        seen["why"] = pin_loop_thread(1)          # the slave: the second CPU
+        seen["mine"] = os.sched_getaffinity(0)
+    t = threading.Thread(target=loop_thread)
+    t.start()
+    t.join()
+    assert seen["why"] is None and seen["mine"] == {cpus[1]}
+    assert sorted(os.sched_getaffinity(0)) == cpus   # the process's other threads stay free

@@ -67,6 +67,7 @@ def cmd_role(args) -> int:
     exp = _experiment(site)
     opts = NodeOptions(out_dir=_out_dir(args, site), sched_fifo=site.realtime.sched_fifo and not args.no_fifo,
                        priority=site.realtime.priority, spin_s=site.realtime.spin_us * 1e-6,
+                       affinity=site.realtime.affinity,
                        watchdog_s=(args.watchdog_ms if args.watchdog_ms is not None else 100.0) * 1e-3)
     summary = run_node(args.command, site, exp, opts)
     if args.json:

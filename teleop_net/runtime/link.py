@@ -51,7 +51,7 @@ from .rtloop import ControlListener, log, try_sched_fifo
 
 DIRS = ("m2s", "s2m")
 TELEMETRY_PERIOD_S = 0.05
-POLL_S = 500e-6           # the arrival queues are polled on this grid [s] ([link] poll_us)
+POLL_S = 200e-6           # the arrival queues are polled on this grid [s] ([link] poll_us)
 MAX_STAMP_SKEW_S = 10.0   # a send stamp further than this from the link's clock is not used [s]
 
 
@@ -299,10 +299,11 @@ def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dic
                 tel.put(codec.encode_telemetry(_telemetry(now, dirs)))
             # wait for the next release or the next instant of the poll grid, whichever
             # comes first. Arrivals only need forwarding before they are due (the lead), so
-            # a coarse grid costs the controllers nothing, and each wake-up costs the whole
-            # machine: at 1 kHz per direction, a 200 us poll took 0.36 CPU s per s on the
-            # link's FIFO thread (BENCHMARKS.md). Only the last spin_s before a release is
-            # a busy wait (sleep overshoots by ~60 us here); the rest is a plain sleep.
+            # a coarser grid costs the controllers nothing, but it adds to the one-way
+            # latency of the observer path (*/rx): 500 us instead of 200 took the link's
+            # CPU from ~0.47 to ~0.44 s per s and its path p50 from 0.41 to 0.65 ms
+            # (BENCHMARKS.md), so 200 it is. Only the last spin_s before a release is a
+            # busy wait (sleep overshoots by ~60 us here); the rest is a plain sleep.
             nxt = min(d.next_release() for d in dirs)
             now_ns = time.perf_counter_ns()
             now = (now_ns - t0_ns) * 1e-9

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -38,7 +39,7 @@ from ..kernels.telemetry import (
     TW_ACT_CHAN, TW_ACT_SIDE, TW_G_CHAN_MAX, TW_G_SIDE_MAX, TW_LATE_MAX_US, TW_LATE_P50_US,
     TW_LATE_P99_US, TW_VIOL, TW_WIDTH, telemetry_window,
 )
-from .rtloop import ControlListener, DeadlineLoop, log, try_sched_fifo
+from .rtloop import ControlListener, DeadlineLoop, log, pin_loop_thread, try_sched_fifo
 from ..kernels import delayline as dlk
 from ..kernels.layout import PK_SEQ, PK_TSEND
 from ..model.experiment import MAX_RX_PER_TICK as SIM_MAX_RX_PER_TICK
@@ -131,6 +132,7 @@ class NodeOptions:
     watchdog_s: float = 0.1     # no sample from the link for this long -> safe state (0: off)
     start_timeout_s: float = START_TIMEOUT_S
     telemetry: bool = True
+    affinity: bool = False      # pin the loop thread (rtloop.pin_loop_thread)
 
 
 @dataclass
@@ -218,6 +220,12 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
         warn = try_sched_fifo(opts.priority) if opts.sched_fifo else "SCHED_FIFO disabled"
         if warn:
             log(role, f"warning: {warn}")
+        pinned = None
+        if opts.affinity:
+            why = pin_loop_thread(role_idx)
+            pinned = why is None
+            if why:
+                log(role, f"warning: {why}; the loop thread is not pinned")
         sys.setswitchinterval(2e-4)   # a callback thread waits at most this for the GIL
         gc.collect()
         gc.freeze()                   # the loop creates no reference cycles: no GC pauses
@@ -301,7 +309,8 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
         # results are on disk before the liveliness token goes (conductors merge on it)
         merge_chunks(opts.out_dir, role)
         summary = {
-            "role": role, "warmup_s": warm_s, "sched_fifo": warn is None, **stats,
+            "role": role, "warmup_s": warm_s, "sched_fifo": warn is None,
+            "pinned_cpu": (sorted(os.sched_getaffinity(0))[0] if pinned else None), **stats,
             "rejected": rejects, "rejected_total": int(sum(rejects.values())),
             "kernel_rejected": int(st.cs[CS_N_REJECT]), "safe_episodes": safe_log,
             "ppc_violations": int(st.cs[CS_N_VIOL]), "saturated": int(st.cs[CS_N_SAT]),

@@ -31,6 +31,22 @@ def try_sched_fifo(priority: int = 80) -> str | None:
         return f"SCHED_FIFO not permitted ({err.strerror or err}); running SCHED_OTHER"
 
 
+def pin_loop_thread(role_idx: int) -> str | None:
+    """Pin the calling (loop) thread to one CPU: the master (0) to the first CPU it may
+    use, the slave (1) to the second; its other threads stay free. None when done, else
+    why not (fewer than two CPUs, or not permitted)."""
+    if not hasattr(os, "sched_setaffinity"):
+        return "CPU affinity not available on this platform"
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return f"CPU affinity needs two CPUs, this process may use {len(cpus)}"
+    try:
+        os.sched_setaffinity(0, {cpus[role_idx % 2]})   # Linux: pid 0 = this thread
+        return None
+    except OSError as err:
+        return f"CPU affinity not permitted ({err.strerror or err})"
+
+
 class DeadlineLoop:
     """Periodic deadlines with lateness statistics.
 
