@@ -79,7 +79,7 @@ def test_tolerances_come_from_the_site_and_calibration_explains_a_bad_machine(tm
     ("max_lateness_p99_ms", "0", "must be finite and > 0"),
     ("max_delay_error_p99_ms", '"x"', "expected a number"),
     ("canary", "1", "expected true or false"), ("affinity", "\"yes\"", "expected true or false"),
-    ("link_priority", "100", "between 0 and 99")])
+    ("link_priority", "100", "outside 0..99")])
 def test_bad_tolerances_are_refused_with_one_line(tmp_path, field, value, words):
     site = tmp_path / "s.toml"
     site.write_text(f'name = "s"\n[realtime]\n{field} = {value}\n')
