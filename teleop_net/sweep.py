@@ -1030,10 +1030,20 @@ def run_sweep(points: list[Point], out_dir, *, workers: int | None = None,
                         0 if workers == 0 else slots, scheduler, rows)
 
 
+def interleaved_batches(todo: list, b: int) -> list[list]:
+    """``todo`` in batches of at most ``b``, dealt out like cards (batch j holds
+    experiments j, j + n, j + 2n, ... of n batches), not cut in runs: a grid's neighbours
+    differ in one axis, often the costly one (contact or free, the controller), so runs
+    made some batches much longer than others and the last ones kept one worker busy while
+    the other had none left (2 workers / 1 was 1.63-1.65x with runs)."""
+    n = max(1, -(-len(todo) // max(1, b)))
+    return [todo[j::n] for j in range(n) if todo[j::n]]
+
+
 def _run_on(cluster: Cluster, todo, b, run_dir_for, finished, bar) -> None:
     from distributed import as_completed
     client = cluster.client
-    batches = [todo[i:i + b] for i in range(0, len(todo), b)]
+    batches = interleaved_batches(todo, b)
     futures = {}
     for bt in batches:
         key = "teleop-sweep-" + experiment_id([p.exp_id for p in bt])

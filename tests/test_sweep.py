@@ -496,3 +496,17 @@ def test_tuned_worker_reuses_its_memory_instead_of_faulting_it_in_again():
     assert got["tuned"] is True
     assert got["before"] > 2500, got   # 10 s of two recordings: ~3800 pages here
     assert got["after"] < got["before"] / 5, got
+
+
+@pytest.mark.parametrize("n, b", [(64, 8), (256, 32), (10, 3), (5, 8), (1, 1), (33, 4)])
+def test_batches_hold_every_experiment_once_and_mix_the_grids_runs(n, b):
+    todo = list(range(n))
+    batches = sw.interleaved_batches(todo, b)
+    assert sorted(x for bt in batches for x in bt) == todo
+    assert len(batches) == -(-n // b) and all(0 < len(bt) <= b for bt in batches)
+    # a grid whose costly half comes in one run (e.g. contact after free): every batch
+    # gets its share of it, where cutting runs gave some batches all of it
+    costly = [x >= n // 2 for x in todo]
+    shares = [sum(costly[x] for x in bt) / len(bt) for bt in batches]
+    if n >= 2 * b:
+        assert max(shares) - min(shares) <= 2 / min(len(bt) for bt in batches)
