@@ -165,11 +165,9 @@ def test_client_without_router_is_input_error():
     assert f"tcp/127.0.0.1:{port}" in str(ei.value)
 
 
-def test_client_waits_for_a_router_that_comes_up_late():
-    """``connect_wait_s`` (``teleop-net dash --wait``): a dashboard started before the
-    run's router listens connects once it does; without the wait it fails at once."""
-    port = free_port()
-    site = parse_site(f'''
+def _router_site(port: int):
+    """Clients connecting to a ``router`` role that listens on ``port``."""
+    return parse_site(f'''
 name = "r"
 [zenoh]
 mode = "client"
@@ -179,6 +177,13 @@ mode = "router"
 listen = ["tcp/127.0.0.1:{port}"]
 connect = []
 ''', "<test>")
+
+
+def test_client_waits_for_a_router_that_comes_up_late():
+    """``connect_wait_s`` (``teleop-net dash --wait``): a dashboard started before the
+    run's router listens connects once it does; without the wait it fails at once."""
+    port = free_port()
+    site = _router_site(port)
     from teleop_net.net.transport import run_router
     with pytest.raises(InputError):
         open_session(site, "dash")
@@ -207,16 +212,7 @@ def test_bad_raw_config_is_input_error():
 
 def test_router_relays_clients():
     port = free_port()
-    site = parse_site(f'''
-name = "r"
-[zenoh]
-mode = "client"
-connect = ["tcp/127.0.0.1:{port}"]
-[roles.router]
-mode = "router"
-listen = ["tcp/127.0.0.1:{port}"]
-connect = []
-''', "<test>")
+    site = _router_site(port)
     from teleop_net.net.transport import run_router
     stop = threading.Event()
     th = threading.Thread(target=run_router, args=(site, stop), daemon=True)
