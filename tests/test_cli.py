@@ -110,6 +110,9 @@ def test_unknown_and_malformed_site(tmp_path):
     assert_one_line_error(tn("run", "--site", str(bad), "--no-dash"), "bad.toml")
     bad.write_text('name = "x"\n[nonsense]\na = 1\n')
     assert_one_line_error(tn("run", "--site", str(bad), "--no-dash"), "bad.toml", "nonsense")
+    # valid, but no endpoint listens: the roles could never meet (it used to wait 120 s)
+    bad.write_text('name = "x"\n[link]\npoll_us = 200\n')
+    assert_one_line_error(tn("run", "--site", str(bad), "--no-dash"), "bad.toml", "never meet")
 
 
 def test_endpoint_that_cannot_be_bound(tmp_path):

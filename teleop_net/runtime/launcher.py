@@ -170,6 +170,7 @@ def run_local(req: LocalRun) -> dict:
     run_id = req.run_id or new_run_id()
     site = config.load_site(req.site) if req.site else config.default_site()
     site = config.for_local_run(site, run_id)
+    _check_roles_can_meet(site)
     if req.operator is None and site.experiment.operator:
         # the site's operator model: the roles read it from the site; the merge needs it too
         from dataclasses import replace as _replace
@@ -185,6 +186,24 @@ def run_local(req: LocalRun) -> dict:
                           hub_role="dash" if secrets_dir is None else "router")
     finally:
         credentials.remove(secrets_dir)
+
+
+def _check_roles_can_meet(site) -> None:
+    """One line, before anything starts, for a site whose roles could never find each
+    other (no endpoint listens or none connects, and no multicast scouting): such a run
+    waited ALIVE_TIMEOUT_S for them. A site file gets the built-in defaults, not
+    ``sites/local.toml``'s topology, for the tables it leaves out."""
+    from ..errors import InputError
+    if site.zenoh.multicast_scouting or site.zenoh.raw:
+        return   # scouting, or a raw config that may add endpoints: zenoh decides
+    # a router the site names may run elsewhere (`teleop-net router`): its listen counts
+    listens = any(site.role(r)[1] for r in (*ROLES, "router"))
+    connects = any(site.role(r)[2] for r in ROLES)
+    if not (listens and connects):
+        raise InputError(site.source, "zenoh", "no role " + ("listens" if not listens else
+                         "connects") + " and multicast scouting is off: master, slave and link "
+                         "could never meet (start from sites/local.toml, which has the "
+                         "one-host topology)")
 
 
 def _run_local(req: LocalRun, exp, run_id: str, site, hub_role: str) -> dict:
