@@ -40,16 +40,21 @@ def test_window_kernel_equals_numpy(seed):
     if seed % 2:
         rec[rng.integers(0, n, 3), R_G_CHAN] = np.nan          # NaN: active, max NaN
     lat = rng.integers(0, 3_000_000, n).astype(np.int64)
+    if seed % 3 == 0:
+        lat[::7] = 12_345                        # ties: the selection must still be exact
+    lat_before = lat.copy()
     out = np.zeros(TW_WIDTH)
+    scratch = np.zeros(1000, dtype=np.int64)
     for k in (0, 5, 998, 999, 1500, n - 1):
         lo, hi = max(0, k - 999), k + 1
         l_lo, l_hi = max(0, k + 1 - 1000), k + 1
-        telemetry_window(rec, lo, hi, lat, l_lo, l_hi, out)
+        telemetry_window(rec, lo, hi, lat, l_lo, l_hi, scratch, out)
         ref = reference(rec, lo, hi, lat, l_lo, l_hi)
         for i, v in ref.items():
             if np.isnan(v):
                 assert np.isnan(out[i]), (k, i)
             else:
                 assert out[i] == pytest.approx(v, rel=1e-12, abs=1e-12), (k, i, out[i], v)
-    telemetry_window(rec, 0, 10, lat, 4, 4, out)                   # no lateness yet
+    assert np.array_equal(lat, lat_before)        # the lateness itself is not reordered
+    telemetry_window(rec, 0, 10, lat, 4, 4, scratch, out)          # no lateness yet
     assert out[TW_LATE_P50_US] == out[TW_LATE_P99_US] == out[TW_LATE_MAX_US] == 0.0

@@ -37,7 +37,7 @@ from ..kernels.layout import (
 from ..kernels.side import side_tick
 from ..kernels.telemetry import (
     TW_ACT_CHAN, TW_ACT_SIDE, TW_G_CHAN_MAX, TW_G_SIDE_MAX, TW_LATE_MAX_US, TW_LATE_P50_US,
-    TW_LATE_P99_US, TW_VIOL, TW_WIDTH, telemetry_window,
+    TW_LATE_P99_US, TW_VIOL, TW_WIDTH, TW_WINDOW, telemetry_window,
 )
 from .rtloop import ControlListener, DeadlineLoop, log, pin_loop_thread, try_sched_fifo
 from ..kernels import delayline as dlk
@@ -160,7 +160,7 @@ def warm_up(role_idx: int, exp: Experiment) -> float:
         side_tick(k * exp.dt, s.state, s.params, rx, 0, tx, rec)
     blob = codec.encode_ahead(codec.encode_sample(tx, role_idx), 0.01)
     telemetry_window(np.zeros((2, REC_WIDTH)), 0, 2, np.zeros(2, dtype=np.int64), 0, 2,
-                     np.zeros(TW_WIDTH))
+                     np.zeros(2, dtype=np.int64), np.zeros(TW_WIDTH))
     hold = Hold(1, exp.dt, 0.1)
     t_due, data = codec.decode_ahead(blob)
     codec.decode_sample(data, hold.row)
@@ -194,7 +194,7 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
     rec = np.zeros((n_ticks, REC_WIDTH))
     loop = DeadlineLoop(exp.dt, opts.spin_s, n_ticks)
     rejects: dict[str, int] = {}
-    tw = np.zeros(TW_WIDTH)         # the telemetry's window figures
+    tw = (np.zeros(TW_WIDTH), np.zeros(TW_WINDOW, dtype=np.int64))   # telemetry's window
     safe_log: list[dict] = []
     live = Liveness()
     status: dict = {"role": role, "state": "warming"}
@@ -334,9 +334,13 @@ def _telemetry(role, k, t, rec, cs, loop, rejects, live, peer, safe, reason, hol
     """A 50 Hz snapshot for dashboards (plain numbers; last second's activity, reduced
     by one kernel call, :func:`teleop_net.kernels.telemetry.telemetry_window`)."""
     row = rec[k]
-    tw = np.zeros(TW_WIDTH) if tw is None else tw
-    telemetry_window(rec, max(0, k - 999), k + 1, loop.lateness_ns,
-                     max(0, loop.k - 1000), min(loop.k, len(loop.lateness_ns)), tw)
+    if tw is None:
+        tw = (np.zeros(TW_WIDTH), np.zeros(TW_WINDOW, dtype=np.int64))
+    figures, scratch = tw
+    telemetry_window(rec, max(0, k - TW_WINDOW + 1), k + 1, loop.lateness_ns,
+                     max(0, loop.k - TW_WINDOW), min(loop.k, len(loop.lateness_ns)),
+                     scratch, figures)
+    tw = figures
     return {
         "v": codec.SCHEMA_VERSION, "role": role, "t": t, "tick": k,
         "q": row[R_Q:R_Q + 3].tolist(), "e": row[R_E:R_E + 3].tolist(), "A": row[R_A],
