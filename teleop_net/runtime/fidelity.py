@@ -72,10 +72,7 @@ def calibrate_subprocess(seconds: float, spin_s: float, sched_fifo: bool, priori
                          timeout_s: float = 60.0) -> dict | None:
     """:func:`calibrate` in a child process (its scheduling class stays there); None if
     it could not run."""
-    args = [sys.executable, "-m", "teleop_net.cli", "calibrate", "--seconds", str(seconds),
-            "--spin-us", str(int(round(spin_s * 1e6))), "--priority", str(priority), "--json"]
-    if not sched_fifo:
-        args.append("--no-fifo")
+    args = _calibrate_args(seconds, spin_s, sched_fifo, priority)
     try:
         r = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s,
                            env=dict(os.environ))
@@ -95,13 +92,15 @@ def canary_cmd(run_dir, seconds: float, spin_s: float, sched_fifo: bool,
     stdout, its lateness in ``run_dir/canary.lateness_ns.npy``."""
     from pathlib import Path
     d = Path(run_dir)
-    args = [sys.executable, "-m", "teleop_net.cli", "calibrate", "--seconds", f"{seconds:g}",
-            "--spin-us", str(int(round(spin_s * 1e6))), "--priority", str(priority),
-            "--start-file", str(d / "start.json"),
-            "--lateness-out", str(d / CANARY_LATENESS), "--json"]
-    if not sched_fifo:
-        args.append("--no-fifo")
-    return args
+    return _calibrate_args(seconds, spin_s, sched_fifo, priority) + [
+        "--start-file", str(d / "start.json"), "--lateness-out", str(d / CANARY_LATENESS)]
+
+
+def _calibrate_args(seconds: float, spin_s: float, sched_fifo: bool, priority: int) -> list:
+    """``teleop-net calibrate --json`` with the roles' scheduling, as a child's argv."""
+    return ([sys.executable, "-m", "teleop_net.cli", "calibrate", "--seconds", f"{seconds:g}",
+             "--spin-us", str(int(round(spin_s * 1e6))), "--priority", str(priority), "--json"]
+            + ([] if sched_fifo else ["--no-fifo"]))
 
 
 def shared_misses(lateness_ns, canary_ns, period_ns: int = 1_000_000,

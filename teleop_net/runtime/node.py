@@ -194,7 +194,7 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
     rec = np.zeros((n_ticks, REC_WIDTH))
     loop = DeadlineLoop(exp.dt, opts.spin_s, n_ticks)
     rejects: dict[str, int] = {}
-    tw = (np.zeros(TW_WIDTH), np.zeros(TW_WINDOW, dtype=np.int64))   # telemetry's window
+    window = (np.zeros(TW_WIDTH), np.zeros(TW_WINDOW, dtype=np.int64))   # telemetry's
     safe_log: list[dict] = []
     live = Liveness()
     status: dict = {"role": role, "state": "warming"}
@@ -299,7 +299,7 @@ def run_node(role: str, site, exp: Experiment, opts: NodeOptions) -> dict:
                 if opts.telemetry and k % TELEMETRY_EVERY == 0:
                     tel.put(codec.encode_telemetry(
                         _telemetry(role, k, t, rec, st.cs, loop, rejects, live, peer, safe,
-                                   safe_reason, hold, tw)))
+                                   safe_reason, hold, window)))
         finally:
             if ran % CHUNK_TICKS:
                 writer.submit(ran - ran % CHUNK_TICKS, ran)
@@ -330,17 +330,17 @@ def _cause(reason: str) -> str:
 
 
 def _telemetry(role, k, t, rec, cs, loop, rejects, live, peer, safe, reason, hold=None,
-               tw=None) -> dict:
+               window=None) -> dict:
     """A 50 Hz snapshot for dashboards (plain numbers; last second's activity, reduced
-    by one kernel call, :func:`teleop_net.kernels.telemetry.telemetry_window`)."""
+    by one kernel call, :func:`teleop_net.kernels.telemetry.telemetry_window`, into
+    ``window``: the (figures, int64 scratch) arrays the loop allocated before it ran)."""
     row = rec[k]
-    if tw is None:
-        tw = (np.zeros(TW_WIDTH), np.zeros(TW_WINDOW, dtype=np.int64))
-    figures, scratch = tw
+    if window is None:
+        window = (np.zeros(TW_WIDTH), np.zeros(TW_WINDOW, dtype=np.int64))
+    tw, scratch = window
     telemetry_window(rec, max(0, k - TW_WINDOW + 1), k + 1, loop.lateness_ns,
                      max(0, loop.k - TW_WINDOW), min(loop.k, len(loop.lateness_ns)),
-                     scratch, figures)
-    tw = figures
+                     scratch, tw)
     return {
         "v": codec.SCHEMA_VERSION, "role": role, "t": t, "tick": k,
         "q": row[R_Q:R_Q + 3].tolist(), "e": row[R_E:R_E + 3].tolist(), "A": row[R_A],
