@@ -20,6 +20,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..kernels import layout as L
+from .specs import split_spec
 
 # user-facing parameter name -> (CP index, default, description)
 _COMMON = {
@@ -118,22 +119,9 @@ _NUMERIC_ALIASES = {"ppc": {0.0: L.PPC_OFF, 1.0: L.PPC_SAMPLED}}   # ppc=0/1 of 
 
 def parse_controller(spec: str, where: str = "--controller") -> ControllerSpec:
     """Parse ``name,k=v,...``; unknown names or parameters raise :class:`InputError`."""
-    parts = [p.strip() for p in spec.split(",") if p.strip()]
-    if not parts:
-        raise InputError(where, "controller", "empty spec")
-    name = parts[0]
-    if name not in REGISTRY:
-        raise InputError(where, name, f"unknown controller (known: {', '.join(REGISTRY)})")
-    table = REGISTRY[name][1]
-    overrides = []
-    for p in parts[1:]:
-        if "=" not in p:
-            raise InputError(where, p, "expected k=v")
-        k, v = (s.strip() for s in p.split("=", 1))
-        if k not in table:
-            raise InputError(where, k, f"unknown parameter of {name} (known: {', '.join(table)})")
-        overrides.append((k, _value(k, v, where)))
-    out = ControllerSpec(name, tuple(overrides))
+    name, pairs = split_spec(spec, where, "controller",
+                             {n: entry[1] for n, entry in REGISTRY.items()})
+    out = ControllerSpec(name, tuple((k, _value(k, v, where)) for k, v in pairs))
     _check(out, controller_values(out), where)   # at the edge, before anything runs
     return out
 

@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, read_text_file
+from .specs import split_spec
 
 FILE_HEADER = ("t_s", "q1_rad", "q2_rad", "q3_rad")
 FILE_HEADER_LINE = ",".join(FILE_HEADER)
@@ -130,20 +131,10 @@ def parse_operator(spec: str, where: str = "--operator") -> OperatorSpec:
         h = hashlib.sha256(t.tobytes())
         h.update(q.tobytes())
         return OperatorSpec("file", (), path, h.hexdigest()[:24])
-    parts = [p.strip() for p in s.split(",") if p.strip()]
-    if not parts:
-        raise InputError(where, "operator", "empty spec")
-    name = parts[0]
-    if name not in REGISTRY:
-        raise InputError(where, name, f"unknown operator (known: {', '.join(REGISTRY)}, file:PATH)")
+    name, pairs = split_spec(s, where, "operator", REGISTRY, known_extra=", file:PATH")
     table = REGISTRY[name]
     overrides = {}
-    for p in parts[1:]:
-        if "=" not in p:
-            raise InputError(where, p, "expected k=v")
-        k, v = (x.strip() for x in p.split("=", 1))
-        if k not in table:
-            raise InputError(where, k, f"unknown parameter of {name} (known: {', '.join(table)})")
+    for k, v in pairs:
         per_joint = table[k][1]
         if ":" in v:
             if not per_joint:
