@@ -8,12 +8,22 @@ QoS (express, REAL_TIME, BLOCK) and callback subscribers, so the only difference
 
 * ``raw``:  A -> key1 -> B -> key2 -> A, two zenoh peers (A listens, B connects);
 * ``link``: A -> ``m2s/tx`` -> ``teleop-net link`` (profile ``constant,T1=0,T2=0``) ->
-  ``m2s/rx`` -> B -> ``s2m/tx`` -> link -> ``s2m/rx`` -> A (the site's hub topology),
+  ``m2s/rx`` -> B -> ``s2m/tx`` -> link -> ``s2m/rx`` -> A (``sites/local.toml``'s peer mesh);
+* ``hub``: the same through the router topology that ``teleop-net run`` sets up on one host
+  (per-run credentials and ACL, every role a client of the launcher's router),
 
-is the link process (two extra zenoh hops + its poll/admit/release loop).
+is the link process (two extra zenoh hops + its admit/release). Two more paths bound what
+any link process could reach:
+
+* ``relay``:  A -> key1 -> R -> key1r -> B -> key2 -> R -> key2r -> A, where R is the least a
+  Python process in the middle can do (a callback subscriber that puts what it gets, as is);
+* ``routed``: A -> key1 -> zenoh router -> B -> key2 -> router -> A, A and B zenoh clients of
+  a router (zenoh-python in router mode): a hop in the middle with no Python at all, which
+  is the floor of a link written as a zenoh plugin or interceptor.
 
     python -m benchmarks.latency_probe --mode raw  --n 10000 --rate 500
     python -m benchmarks.latency_probe --mode link --n 10000 --rate 500
+    python -m benchmarks.latency_probe --mode all  --n 5000 --rounds 3   # alternated
 """
 
 from __future__ import annotations
@@ -39,9 +49,9 @@ def _qos_pub(z, key):
                                congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def _raw_session(listen=(), connect=()):
+def _raw_session(listen=(), connect=(), mode="peer"):
     import zenoh
-    conf = {"mode": "peer", "listen": {"endpoints": list(listen)},
+    conf = {"mode": mode, "listen": {"endpoints": list(listen)},
             "connect": {"endpoints": list(connect)},
             "scouting": {"multicast": {"enabled": False}}}
     return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
@@ -54,8 +64,8 @@ def echo_main(args) -> int:
     from teleop_net.kernels.layout import PK_WIDTH, ROLE_SLAVE
     row = np.zeros(PK_WIDTH)
     lock = threading.Lock()
-    if args.mode == "raw":
-        z = _raw_session(connect=[args.endpoint])
+    if args.mode in ("raw", "relay", "routed"):
+        z = _raw_session(connect=[args.endpoint], mode=args.zmode)
         pub = _qos_pub(z, args.key_out)
 
         def cb(s):
@@ -89,10 +99,36 @@ def echo_main(args) -> int:
     return 0
 
 
+# ---- R: the middle of the relay and routed paths ----------------------------------------------
+
+def middle_main(args) -> int:
+    """``relay``: put each sample of ``key_in`` on ``key_in + "r"`` (and ``key_out`` likewise),
+    from zenoh's callback thread, as is. ``routed``: a zenoh router, nothing in Python."""
+    z = _raw_session(listen=[args.endpoint], mode="router" if args.middle == "routed" else "peer")
+    keep = []
+    if args.middle == "relay":
+        for key in (args.key_in, args.key_out):
+            pub = _qos_pub(z, key + "r")
+            keep.append(z.declare_subscriber(key, lambda s, put=pub.put: put(s.payload.to_bytes())))
+    sys.stdout.write("ready\n")
+    sys.stdout.flush()
+    try:
+        sys.stdin.read()
+    finally:
+        z.close()
+    return 0
+
+
+def _spawn_middle(kind: str, ep: str, k1: str, k2: str) -> subprocess.Popen:
+    return _spawn_echo(["--middle", kind, "--endpoint", ep, "--key-in", k1, "--key-out", k2])
+
+
 # ---- A: the ping side ------------------------------------------------------------------------
 
 def _spawn_echo(extra: list[str]) -> subprocess.Popen:
-    p = subprocess.Popen([sys.executable, "-m", "benchmarks.latency_probe", "--echo", *extra],
+    if "--middle" not in extra:
+        extra = ["--echo", *extra]
+    p = subprocess.Popen([sys.executable, "-m", "benchmarks.latency_probe", *extra],
                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     line = p.stdout.readline()
     if line.strip() != "ready":
@@ -142,14 +178,24 @@ def _stats(send_ns, recv_ns) -> dict:
             "one_way_max_us": float(ow.max()), "one_way_mean_us": float(ow.mean())}
 
 
-def probe_raw(n: int = 10000, rate_hz: float = 500.0) -> dict:
+def probe_raw(n: int = 10000, rate_hz: float = 500.0, mode: str = "raw") -> dict:
+    """``raw`` (A listens, B connects), ``relay`` or ``routed`` (both connect to R)."""
     from teleop_net.net import codec
     from teleop_net.config import free_tcp_port
     from teleop_net.kernels.layout import PK_SEQ, PK_WIDTH
     port = free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
     k1, k2 = f"probe/{os.getpid()}/k1", f"probe/{os.getpid()}/k2"
-    z = _raw_session(listen=[ep])
+    middle = None
+    zmode = "client" if mode == "routed" else "peer"
+    if mode == "raw":
+        z = _raw_session(listen=[ep])
+        ki, ko = k1, k2              # B reads k1, writes k2
+    else:
+        middle = _spawn_middle(mode, ep, k1, k2)
+        z = _raw_session(connect=[ep], mode=zmode)
+        ki, ko = (k1 + "r", k2) if mode == "relay" else (k1, k2)
+    sub_key = k2 + "r" if mode == "relay" else k2
     send_ns = np.zeros(n, np.int64)
     recv_ns = np.zeros(n, np.int64)
     got = {"warm": False}
@@ -163,9 +209,10 @@ def probe_raw(n: int = 10000, rate_hz: float = 500.0) -> dict:
             got["warm"] = True
         elif i < n and recv_ns[i] == 0:
             recv_ns[i] = t
-    sub = z.declare_subscriber(k2, cb)
+    sub = z.declare_subscriber(sub_key, cb)
     pub = _qos_pub(z, k1)
-    echo = _spawn_echo(["--mode", "raw", "--endpoint", ep, "--key-in", k1, "--key-out", k2])
+    echo = _spawn_echo(["--mode", mode, "--zmode", zmode, "--endpoint", ep,
+                        "--key-in", ki, "--key-out", ko])
     try:
         _ping(pub.put, n, rate_hz, recv_ns, lambda: got["warm"], send_ns)
     finally:
@@ -173,18 +220,38 @@ def probe_raw(n: int = 10000, rate_hz: float = 500.0) -> dict:
         echo.wait(10)
         sub.undeclare()
         z.close()
-    return {"mode": "raw", "rate_hz": rate_hz, **_stats(send_ns, recv_ns)}
+        if middle is not None:
+            middle.stdin.close()
+            middle.wait(10)
+    return {"mode": mode, "rate_hz": rate_hz, **_stats(send_ns, recv_ns)}
 
 
-def probe_link(n: int = 10000, rate_hz: float = 500.0, fifo: bool = True) -> dict:
+def probe_link(n: int = 10000, rate_hz: float = 500.0, fifo: bool = True,
+               hub: bool = False) -> dict:
+    """Through the link. ``hub=False``: the peer mesh of ``sites/local.toml`` as it is
+    (the link listens, the others connect, gossip completes the mesh). ``hub=True``: the
+    topology ``teleop-net run`` uses on one host (``runtime.credentials.secure_local``): a
+    router (here ``teleop-net router``, in a run the launcher's session) with per-run
+    credentials and the ACL, every role a client of it, so every hop goes through it."""
     from teleop_net.net import codec, transport
     from teleop_net import config
+    from teleop_net.runtime import credentials
     from teleop_net.kernels.layout import PK_SEQ, PK_WIDTH
     run_id = f"probe{os.getpid()}"
     site = config.for_local_run(config.default_site(), run_id)
     tmp = Path(tempfile.mkdtemp(prefix="tn-probe-"))
+    secrets_dir = None
+    router = None
+    if hub:
+        secrets_dir = credentials.make(run_id)
+        site = credentials.secure_local(site, secrets_dir)
     site_path = tmp / "site.toml"
     site_path.write_text(config.site_to_toml(site))
+    if hub:
+        router = subprocess.Popen([sys.executable, "-m", "teleop_net.cli", "router", "--site",
+                                   str(site_path)], stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, start_new_session=True)
+        time.sleep(1.0)
     duration = n / rate_hz + 15.0
     link_cmd = [sys.executable, "-m", "teleop_net.cli", "link", "--site", str(site_path),
                 "--run-id", run_id, "--profile", LINK_PROFILE, "--duration", f"{duration:g}",
@@ -200,9 +267,12 @@ def probe_link(n: int = 10000, rate_hz: float = 500.0, fifo: bool = True) -> dic
     row = np.zeros(PK_WIDTH)
     alive: dict = {}
     echo = None
+    ctl_sess = None
     try:
-        with transport.open_session(site, "master") as sess:
+        with transport.open_session(site, "master", connect_wait_s=10) as sess:
             keys = transport.Keys.of(site)
+            # control as the launcher sends it (the ACL lets only ``dash`` put it)
+            ctl_sess = transport.open_session(site, "dash") if hub else sess
 
             def fn(data, _key):
                 t = time.perf_counter_ns()
@@ -216,7 +286,7 @@ def probe_link(n: int = 10000, rate_hz: float = 500.0, fifo: bool = True) -> dic
             sess.watch_liveliness(keys.alive_all,
                                   lambda k, a: alive.__setitem__(k.rsplit("/", 1)[-1], a))
             pub = sess.publisher(keys.m2s_tx, realtime=True)
-            ctl = sess.publisher(keys.control, realtime=True)
+            ctl = ctl_sess.publisher(keys.control, realtime=True)
             echo = _spawn_echo(["--mode", "link", "--site", str(site_path)])
             t_end = time.monotonic() + 60
             while not (alive.get("link") and alive.get("slave")) and time.monotonic() < t_end:
@@ -239,14 +309,24 @@ def probe_link(n: int = 10000, rate_hz: float = 500.0, fifo: bool = True) -> dic
             link.kill()
             link.wait()
         link_log.close()
-    return {"mode": "link", "profile": LINK_PROFILE, "rate_hz": rate_hz, "link_fifo": fifo,
-            **_stats(send_ns, recv_ns)}
+        if hub:
+            if ctl_sess is not None:
+                ctl_sess.close()
+            router.terminate()
+            router.wait(10)
+            credentials.remove(secrets_dir)
+    return {"mode": "hub" if hub else "link", "profile": LINK_PROFILE, "rate_hz": rate_hz,
+            "link_fifo": fifo, **_stats(send_ns, recv_ns)}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--mode", choices=("raw", "link"), default="raw")
+    ap.add_argument("--mode", choices=("raw", "link", "hub", "relay", "routed", "all"),
+                    default="raw")
+    ap.add_argument("--middle", choices=("relay", "routed"), help=argparse.SUPPRESS)
+    ap.add_argument("--zmode", default="peer", help=argparse.SUPPRESS)
+    ap.add_argument("--rounds", type=int, default=1, help="with --mode all: alternated rounds")
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--key-in", help=argparse.SUPPRESS)
     ap.add_argument("--key-out", help=argparse.SUPPRESS)
@@ -257,9 +337,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.echo:
         return echo_main(args)
-    r = probe_raw(args.n, args.rate) if args.mode == "raw" else probe_link(args.n, args.rate,
-                                                                             not args.no_fifo)
-    print(json.dumps(r))
+    if args.middle:
+        return middle_main(args)
+    modes = ("raw", "link", "hub", "relay", "routed") if args.mode == "all" else (args.mode,)
+    for _ in range(args.rounds if args.mode == "all" else 1):
+        for mode in modes:
+            r = (probe_link(args.n, args.rate, not args.no_fifo, hub=mode == "hub")
+                 if mode in ("link", "hub") else probe_raw(args.n, args.rate, mode))
+            print(json.dumps(r), flush=True)
     return 0
 
 

@@ -38,7 +38,8 @@ path), so a host holds only the keys of the roles it runs.
                   operator (str: sine,... | push,... | moves,... | file:PATH; absent = the
                   scenario's: sine for free, push for contact)
     [link]        netem (str, netem-style spec; absent = none), order (str), poll_us
-                  (int, 50..5000: the link's arrival poll grid, 200)
+                  (int, 0 or 50..5000: 0 = plan each arrival as it comes, the default;
+                  > 0 = poll arrivals on this grid [us], the earlier design)
     [[bridge]]    src (key expression), dst (key prefix), profile (spec), netem (spec):
                   one rule of ``teleop-net link`` in bridge mode (teleop_net.runtime.bridge)
     [realtime]    sched_fifo (bool), spin_us (int, 0..999), priority (int, 1..99),
@@ -181,7 +182,7 @@ class ExperimentConf:
 class LinkConf:
     netem: str | None = None   # netem-style spec (teleop_net.model.netem); None: no impairment
     order: str = "fifo"        # delivery order policy (teleop_net.model.netem.ORDERS)
-    poll_us: int = 200         # the link polls its arrivals on this grid [us] (releases: exact)
+    poll_us: int = 0           # 0: arrivals planned as they come; > 0: polled on this grid [us]
 
 
 @dataclass(frozen=True)
@@ -404,6 +405,13 @@ def _bridge(v: "_V", what: str, val: Any) -> tuple:
     return tuple(out)
 
 
+def _poll_us(v, what, x) -> int:
+    x = v.int_(what, x, 0, 5000)
+    if 0 < x < 50:
+        v.fail(what, f"{x} is neither 0 (on arrival) nor in 50..5000")
+    return x
+
+
 def _duration(v: "_V", what: str, val: Any) -> float:
     from .limits import check_duration
     d = v.float_(what, val, positive=True)
@@ -584,7 +592,7 @@ def _site_from_dict(d: dict, where: str, base: Path | None = None) -> SiteConfig
             "netem": lambda w2, y: (v.parsed(w2, y.strip(), _parse_netem) if v.str_(w2, y, empty=True).strip()
                                     else None),
             "order": lambda w2, y: v.choice(w2, y, ORDERS),
-            "poll_us": lambda w2, y: v.int_(w2, y, 50, 5000)})),
+            "poll_us": lambda w2, y: _poll_us(v, w2, y)})),
         "realtime": lambda w, x: RealtimeConf(**_fields(v, w, x, {
             "sched_fifo": v.bool_,
             "spin_us": lambda w2, y: v.int_(w2, y, 0, 999),

@@ -130,6 +130,8 @@ def err(text, tmp_path, name="site.toml"):
     ('name = "x"\n[link]\nnetem = "delay 10 parsecs"', "link.netem", "parsecs"),
     ('name = "x"\n[link]\nnetem = "delay 1e308s"', "link.netem", "at most 3600 s"),
     ('name = "x"\n[link]\norder = "random"', "link.order", "not one of fifo, reorder"),
+    ('name = "x"\n[link]\npoll_us = 20', "link.poll_us", "neither 0 (on arrival) nor in 50..5000"),
+    ('name = "x"\n[link]\npoll_us = -1', "link.poll_us", "outside 0..5000"),
 ])
 def test_errors_name_file_and_field(tmp_path, text, field, why):
     e, path = err(text, tmp_path)

@@ -83,6 +83,20 @@ async def test_constant_delay_run_agrees_with_lockstep(tmp_path):
     _agrees_with_lockstep(s, "constant_200ms", 4.0)
 
 
+async def test_link_polling_its_arrivals_agrees_with_lockstep(tmp_path):
+    """``[link] poll_us > 0``: the link plans arrivals on a poll grid instead of as they
+    come (the default); the run is still the lockstep run."""
+    site = tmp_path / "poll.toml"
+    text = (REPO / "teleop_net" / "data" / "local.toml").read_text()
+    assert 'order = "fifo"\n' in text
+    site.write_text(text.replace('order = "fifo"\n', 'order = "fifo"\npoll_us = 500\n'))
+    rc, out, err = await run_cli(["run", "--no-dash", "--no-fifo", "--duration", "3", "--profile",
+                                  "constant_200ms", "--site", str(site), "--json",
+                                  "--runs-dir", str(tmp_path)], tmp_path)
+    s = _completed(rc, out, err)
+    _agrees_with_lockstep(s, "constant_200ms", 3.0)
+
+
 async def test_operator_model_is_the_lockstep_ones(tmp_path):
     """``run --operator``: the real-time master follows the same q_ref(t) as the lockstep
     simulator (one array of human parameters from the experiment), so the run is the

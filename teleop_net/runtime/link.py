@@ -14,6 +14,12 @@ reordering, corruption, rate and limit. Each surviving copy is then
 * published again on ``.../m2s/rx`` / ``.../s2m/rx`` when due (the link's own release
   loop), for anyone watching the delayed traffic (dashboards, zenoh clients, recorders).
 
+Arrivals are handled as they come, on zenoh's callback thread (raised to the link's
+SCHED_FIFO priority; one lock guards the policy's state against the release loop, which
+only sleeps until the next release); ``[link] poll_us > 0`` drains them from ring
+subscribers on that grid instead (the earlier design: half the grid on average is added
+to the ``*/rx`` path).
+
 Due instants are in the run's time base (seconds since the common start instant), which
 every role derives from the launcher's start message and its own clock. On one host that
 is one clock. Across hosts, the seen delay is exact up to the offset between the sender's
@@ -36,6 +42,7 @@ import collections
 import gc
 import json
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,7 +58,8 @@ from .rtloop import ControlListener, log, try_sched_fifo
 
 DIRS = ("m2s", "s2m")
 TELEMETRY_PERIOD_S = 0.05
-POLL_S = 200e-6           # the arrival queues are polled on this grid [s] ([link] poll_us)
+POLL_S = 0.0              # 0: each arrival is planned on arrival; > 0: on this grid [s] ([link] poll_us)
+IDLE_WAKE_S = 0.01        # the release loop's longest wait with nothing due (stop, telemetry) [s]
 MAX_STAMP_SKEW_S = 10.0   # a send stamp further than this from the link's clock is not used [s]
 
 
@@ -62,7 +70,7 @@ class LinkOptions:
     sched_fifo: bool = True
     priority: int = 80
     spin_s: float = 0.0   # the release loop feeds observers only (the receivers hold): no spin
-    poll_s: float = POLL_S  # arrivals are polled on this grid (the run's clock); releases exact
+    poll_s: float = POLL_S  # 0: arrivals planned on arrival; > 0: polled on this grid [s]
     start_timeout_s: float = 180.0  # > the launcher's ALIVE_TIMEOUT_S (as node.START_TIMEOUT_S)
     telemetry: bool = True
     join: bool = False                 # enter a run already going (restart of the link)
@@ -79,7 +87,7 @@ class Direction:
         self.dl = dlk.make_delay_line(cap, 1)
         self.rng = dlk.make_rng(seed, idx)
         self.plan = dlk.make_plan_state()
-        self.arrivals: collections.deque = collections.deque()
+        self.arrivals: collections.deque = collections.deque(maxlen=16384)  # (as the ring)
         self.table: dict[int, list] = {}
         self.next_id = 0
         self.row = np.zeros(1)
@@ -211,6 +219,36 @@ class Direction:
         return c
 
 
+def _arrival_handler(d: Direction, pub, ahead, lock, wake, clock, fifo: int | None,
+                     fifo_threads: set):
+    """The callback of one direction's ``*/tx`` subscriber (on a zenoh thread): stamp the
+    arrival with the link's clock, plan it and forward its copies ahead of due at once, and
+    release on ``*/rx`` whatever is due already (a zero delay), so that neither waits for the
+    release loop to wake. Before the run starts (and after it ends) arrivals only queue.
+
+    ``fifo``: the first call on each zenoh thread raises that thread (only it, not zenoh's
+    whole runtime) to SCHED_FIFO at this priority (the link's), as the release loop is:
+    an ordinary thread that holds ``lock`` can be preempted by the sides' loops, and the
+    release loop then waits behind it (the observers' delay error p99 rose from 0.5 to 2 ms
+    with two dashboards watching; BENCHMARKS.md, session 8). Raising every zenoh thread of
+    the link before its session opens did as well for the delay, at +0.1 CPU s per s."""
+    def fn(data: bytes, _key: str) -> None:
+        t_ns = time.perf_counter_ns()
+        if fifo is not None and threading.get_ident() not in fifo_threads:
+            fifo_threads.add(threading.get_ident())
+            try_sched_fifo(fifo)      # this zenoh thread only (Linux: per thread)
+        with lock:
+            d.arrivals.append((t_ns, data))
+            t0_ns = clock["t0_ns"]
+            if t0_ns is None:
+                return
+            d.admit(t0_ns, ahead)
+            d.release(t0_ns, pub)
+            if d.next_release() < clock["wake_at"]:
+                wake.set()
+    return fn
+
+
 def warm_policy(profile: Profile, netem, seed: int) -> None:
     """Run the delivery policy of both directions once on throw-away lines, so that its
     kernels are compiled (or loaded from the cache) before the first packet."""
@@ -244,12 +282,24 @@ def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dic
     start_evt, stop_evt, start_msg = control.start, control.stop, control.start_msg
 
     keys = transport.Keys.of(site)
+    on_arrival = opts.poll_s <= 0.0
+    lock = threading.Lock()          # the directions' state: the loop and zenoh's callbacks
+    wake = threading.Event()         # an arrival due before the loop's planned wake-up
+    clock = {"t0_ns": None, "wake_at": 0.0}
+    fifo_threads: set = set()        # zenoh threads the arrival callbacks raised to FIFO
     with transport.open_session(site, "link") as sess:
         pubs = [sess.publisher(keys.m2s_rx, realtime=True), sess.publisher(keys.s2m_rx, realtime=True)]
         aheads = [sess.publisher(keys.m2s_ahead, realtime=True),
                   sess.publisher(keys.s2m_ahead, realtime=True)]
-        subs = [sess.ring_subscriber(keys.m2s_tx, capacity=16384),
-                sess.ring_subscriber(keys.s2m_tx, capacity=16384)]
+        tx_keys = (keys.m2s_tx, keys.s2m_tx)
+        if on_arrival:
+            subs = [None, None]
+            for d, key, pub, ahead in zip(dirs, tx_keys, pubs, aheads):
+                sess.callback_subscriber(key, _arrival_handler(
+                    d, pub, ahead, lock, wake, clock,
+                    opts.priority if opts.sched_fifo else None, fifo_threads))
+        else:
+            subs = [sess.ring_subscriber(key, capacity=16384) for key in tx_keys]
         sess.callback_subscriber(keys.control, control)
         tel = sess.publisher(keys.telemetry("link"), realtime=False)
         sess.queryable(keys.status("link"), lambda: json.dumps(status).encode())
@@ -280,40 +330,57 @@ def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dic
         status["state"] = "running"
         end = opts.duration_s + max_delay + 0.5
         poll_ns = max(int(round(opts.poll_s * 1e9)), 10_000)
+        idle_s = IDLE_WAKE_S if on_arrival else opts.poll_s
         next_tel = 0.0
         next_flush = 0.5
+        with lock:
+            clock["t0_ns"] = t0_ns    # from here on, the callbacks plan what arrives
         while not stop_evt.is_set():
             now = (time.perf_counter_ns() - t0_ns) * 1e-9
             if now > end:
                 break
-            for d, sub, pub, ahead in zip(dirs, subs, pubs, aheads):
-                d.poll(sub)
-                d.admit(t0_ns, ahead)
-                d.release(t0_ns, pub)
-            if now >= next_flush:
-                next_flush = now + 0.5
-                for d in dirs:
-                    d.flush_log()
-            if opts.telemetry and now >= next_tel:
-                next_tel = now + TELEMETRY_PERIOD_S
-                tel.put(codec.encode_telemetry(_telemetry(now, dirs)))
-            # wait for the next release or the next instant of the poll grid, whichever
-            # comes first. Arrivals only need forwarding before they are due (the lead), so
-            # a coarser grid costs the controllers nothing, but it adds to the one-way
-            # latency of the observer path (*/rx): 500 us instead of 200 took the link's
-            # CPU from ~0.47 to ~0.44 s per s and its path p50 from 0.41 to 0.65 ms
-            # (BENCHMARKS.md), so 200 it is. Only the last spin_s before a release is a
-            # busy wait (sleep overshoots by ~60 us here); the rest is a plain sleep.
-            nxt = min(d.next_release() for d in dirs)
-            now_ns = time.perf_counter_ns()
-            now = (now_ns - t0_ns) * 1e-9
-            nxt_poll = (int((now_ns - t0_ns) // poll_ns) + 1) * poll_ns * 1e-9
+            wake.clear()              # before planning: a later arrival's set() is not lost
+            with lock:
+                for d, sub, pub, ahead in zip(dirs, subs, pubs, aheads):
+                    if sub is not None:
+                        d.poll(sub)
+                    d.admit(t0_ns, ahead)    # (on arrival: only what came before the start)
+                    d.release(t0_ns, pub)
+                if now >= next_flush:
+                    next_flush = now + 0.5
+                    for d in dirs:
+                        d.flush_log()
+                if opts.telemetry and now >= next_tel:
+                    next_tel = now + TELEMETRY_PERIOD_S
+                    snap = _telemetry(now, dirs)
+                else:
+                    snap = None
+                nxt = min(d.next_release() for d in dirs)
+                now_ns = time.perf_counter_ns()
+                now = (now_ns - t0_ns) * 1e-9
+                if on_arrival:        # the loop only releases: wake for the next one
+                    nxt_idle = min(now + idle_s, next_flush,
+                                   next_tel if opts.telemetry else next_flush)
+                else:                 # arrivals wait for the poll grid
+                    nxt_idle = (int((now_ns - t0_ns) // poll_ns) + 1) * poll_ns * 1e-9
+                clock["wake_at"] = min(nxt, nxt_idle)
+            if snap is not None:
+                tel.put(codec.encode_telemetry(snap))
+            # Wait for the next release or the next idle instant, whichever comes first.
+            # With arrivals handled on arrival (``[link] poll_us = 0``, the default) a copy
+            # that is due at once is released by the arrival's callback, and one due before
+            # the planned wake-up sets ``wake``. With a poll grid (``poll_us`` > 0, the
+            # earlier design) arrivals wait for the grid: 200 us cost the */rx path ~0.1 ms
+            # at p50 (BENCHMARKS.md). Only the last spin_s before a release is a busy wait
+            # (sleep overshoots by ~60 us here); the rest is a plain wait.
             if nxt - now <= opts.spin_s:
                 target_ns = t0_ns + int(nxt * 1e9)
                 while time.perf_counter_ns() < target_ns:
                     pass
             else:   # never sleep past (next release - spin_s)
-                time.sleep(max(0.0, min(nxt_poll - now, nxt - now - opts.spin_s)))
+                wake.wait(max(0.0, min(nxt_idle - now, nxt - now - opts.spin_s)))
+        with lock:
+            clock["t0_ns"] = None     # the callbacks stop planning (late arrivals are dropped)
         status["state"] = "done"
         for d in dirs:
             d.flush_log(final_only=False)
