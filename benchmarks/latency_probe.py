@@ -24,6 +24,7 @@ any link process could reach:
     python -m benchmarks.latency_probe --mode raw  --n 10000 --rate 500
     python -m benchmarks.latency_probe --mode link --n 10000 --rate 500
     python -m benchmarks.latency_probe --mode all  --n 5000 --rounds 3   # alternated
+    python -m benchmarks.latency_probe --mode link --poll-us 200,0 --n 5000 --rounds 3
 """
 
 from __future__ import annotations
@@ -227,7 +228,7 @@ def probe_raw(n: int = 10000, rate_hz: float = 500.0, mode: str = "raw") -> dict
 
 
 def probe_link(n: int = 10000, rate_hz: float = 500.0, fifo: bool = True,
-               hub: bool = False) -> dict:
+               hub: bool = False, poll_us: int = 0) -> dict:
     """Through the link. ``hub=False``: the peer mesh of ``sites/local.toml`` as it is
     (the link listens, the others connect, gossip completes the mesh). ``hub=True``: the
     topology ``teleop-net run`` uses on one host (``runtime.credentials.secure_local``): a
@@ -239,6 +240,7 @@ def probe_link(n: int = 10000, rate_hz: float = 500.0, fifo: bool = True,
     from teleop_net.kernels.layout import PK_SEQ, PK_WIDTH
     run_id = f"probe{os.getpid()}"
     site = config.for_local_run(config.default_site(), run_id)
+    site = config.with_overrides(site, link={"poll_us": poll_us})   # 0: on arrival
     tmp = Path(tempfile.mkdtemp(prefix="tn-probe-"))
     secrets_dir = None
     router = None
@@ -316,7 +318,7 @@ def probe_link(n: int = 10000, rate_hz: float = 500.0, fifo: bool = True,
             router.wait(10)
             credentials.remove(secrets_dir)
     return {"mode": "hub" if hub else "link", "profile": LINK_PROFILE, "rate_hz": rate_hz,
-            "link_fifo": fifo, **_stats(send_ns, recv_ns)}
+            "link_fifo": fifo, "poll_us": poll_us, **_stats(send_ns, recv_ns)}
 
 
 def main(argv=None) -> int:
@@ -326,7 +328,7 @@ def main(argv=None) -> int:
                     default="raw")
     ap.add_argument("--middle", choices=("relay", "routed"), help=argparse.SUPPRESS)
     ap.add_argument("--zmode", default="peer", help=argparse.SUPPRESS)
-    ap.add_argument("--rounds", type=int, default=1, help="with --mode all: alternated rounds")
+    ap.add_argument("--rounds", type=int, default=1, help="rounds (modes alternated in each)")
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--key-in", help=argparse.SUPPRESS)
     ap.add_argument("--key-out", help=argparse.SUPPRESS)
@@ -334,17 +336,22 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=10000)
     ap.add_argument("--rate", type=float, default=500.0)
     ap.add_argument("--no-fifo", action="store_true")
+    ap.add_argument("--poll-us", default="0",
+                    help="the link's [link] poll_us (0: on arrival); a comma list alternates")
     args = ap.parse_args(argv)
     if args.echo:
         return echo_main(args)
     if args.middle:
         return middle_main(args)
     modes = ("raw", "link", "hub", "relay", "routed") if args.mode == "all" else (args.mode,)
-    for _ in range(args.rounds if args.mode == "all" else 1):
+    polls = [int(x) for x in args.poll_us.split(",")]
+    for _ in range(args.rounds):
         for mode in modes:
-            r = (probe_link(args.n, args.rate, not args.no_fifo, hub=mode == "hub")
-                 if mode in ("link", "hub") else probe_raw(args.n, args.rate, mode))
-            print(json.dumps(r), flush=True)
+            for poll in (polls if mode in ("link", "hub") else (0,)):
+                r = (probe_link(args.n, args.rate, not args.no_fifo, hub=mode == "hub",
+                                poll_us=poll)
+                     if mode in ("link", "hub") else probe_raw(args.n, args.rate, mode))
+                print(json.dumps(r), flush=True)
     return 0
 
 
