@@ -43,7 +43,7 @@ path), so a host holds only the keys of the roles it runs.
     [[bridge]]    src (key expression), dst (key prefix), profile (spec), netem (spec):
                   one rule of ``teleop-net link`` in bridge mode (teleop_net.runtime.bridge)
     [realtime]    sched_fifo (bool), spin_us (int, 0..999), priority (int, 1..99),
-                  canary (bool, true: a bare loop beside a one-host run's roles),
+                  canary (bool, true: a bare loop per CPU beside a one-host run's roles),
                   affinity (bool, false: master loop on the 1st CPU, slave on the 2nd),
                   link_priority (int, 0..99; 0: priority - 1, or + 5 with a spin);
                   fidelity tolerances (teleop_net.runtime.fidelity): max_miss_frac (0.05),
@@ -204,7 +204,7 @@ class RealtimeConf:
     sched_fifo: bool = True    # try SCHED_FIFO (falls back with a warning when not permitted)
     spin_us: int = 0           # busy-wait this long before each deadline [us] (0: sleep only)
     priority: int = 80         # SCHED_FIFO priority, 1..99
-    canary: bool = True        # one-host run: a bare loop beside the roles for the whole run
+    canary: bool = True        # one-host run: a bare loop per CPU beside the roles, whole run
     affinity: bool = False     # pin the master's loop thread to the first CPU, the slave's to
     #                            the second (the link, zenoh's threads, the canary: free)
     link_priority: int = 0     # the link's SCHED_FIFO priority; 0: priority - 1 (spin_us 0),

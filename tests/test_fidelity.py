@@ -16,7 +16,7 @@ import pytest
 from teleop_net import config
 from teleop_net.config import RealtimeConf
 from teleop_net.errors import InputError
-from teleop_net.runtime.fidelity import shared_misses, verdict
+from teleop_net.runtime.fidelity import canary_figures, shared_misses, verdict
 from teleop_net.cli.runtime import run_exit_status
 
 from proc_helpers import TN, run_cli
@@ -160,6 +160,45 @@ def test_canary_starts_on_the_runs_start_instant_and_saves_its_lateness(tmp_path
     r = subprocess.run([*TN, "calibrate", "--seconds", "0.1", "--no-fifo",
                         "--start-file", str(bad)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "t_start_wall" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_the_canaries_together_see_a_stall_of_either_cpu(tmp_path):
+    """One canary per CPU: a stall that only one of them saw (one vCPU stalled) still
+    makes the sides' misses then the machine's, and the canaries' figures together count
+    every tick either of them missed; each one's are in ``per_cpu``."""
+    P = 1_000_000
+    lat = {0: np.full(1000, 40_000), 1: np.full(1000, 40_000)}
+    lat[1][200] = 6 * P                     # CPU 1 stalls 6 ms; the canary on CPU 0 is fine
+    lat[0][600] = 3 * P                     # later CPU 0 stalls 3 ms
+    for cpu, x in lat.items():
+        np.save(tmp_path / f"canary.cpu{cpu}.lateness_ns.npy", x)
+        st = {"ticks": 1000, "misses": int((x > P).sum()), "miss_frac": (x > P).mean(),
+              "lateness_p99_us": 40.0, "sched_fifo": True, "cpu": cpu}
+        (tmp_path / f"canary.cpu{cpu}.json").write_text(json.dumps(st))
+    side = np.full(1000, 60_000)
+    side[200:206] = [6.1 * P, 5.2 * P, 4.3 * P, 3.4 * P, 2.5 * P, 1.6 * P]   # its timer on CPU 1
+    side[900] = 1.5 * P                                                     # its own
+    np.save(tmp_path / "master.lateness_ns.npy", side)
+    f = canary_figures(tmp_path)
+    assert f["misses"] == 2 and f["ticks"] == 1000 and f["miss_frac"] == 0.002
+    assert [c["cpu"] for c in f["per_cpu"]] == [0, 1]
+    assert [c["misses"] for c in f["per_cpu"]] == [1, 1]
+    assert f["sides"]["master"]["misses_shared"] == 6
+    assert f["sides"]["master"]["misses_own"] == 1
+    # with the CPU 0 canary alone the CPU 1 stall would have been the side's own
+    assert shared_misses(side, lat[0], P) == (0, 7)
+
+
+def test_calibrate_pins_to_a_cpu_and_refuses_one_it_cannot_use(tmp_path):
+    cpu = sorted(os.sched_getaffinity(0))[-1]
+    r = subprocess.run([*TN, "calibrate", "--seconds", "0.05", "--no-fifo", "--json",
+                        "--cpu", str(cpu)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["cpu"] == cpu
+    r = subprocess.run([*TN, "calibrate", "--seconds", "0.05", "--no-fifo", "--cpu", "4096"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--cpu" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 
 

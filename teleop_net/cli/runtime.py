@@ -7,6 +7,7 @@ override the site's ``[experiment]`` table.
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -198,6 +199,10 @@ def cmd_calibrate(args) -> int:
     from ..runtime.fidelity import calibrate
     if not args.seconds > 0:
         raise InputError("--seconds", str(args.seconds), "must be > 0")
+    if args.cpu is not None and hasattr(os, "sched_getaffinity") \
+            and args.cpu not in os.sched_getaffinity(0):
+        raise InputError("--cpu", str(args.cpu), "not a CPU this process may run on "
+                         f"({', '.join(map(str, sorted(os.sched_getaffinity(0))))})")
     start_wall = None
     if args.start_file:
         # the canary of a run: wait for the launcher's start.json, start on its instant
@@ -214,7 +219,7 @@ def cmd_calibrate(args) -> int:
         except (ValueError, KeyError, TypeError, OSError) as e:
             raise InputError(args.start_file, "t_start_wall", f"unreadable: {e}") from None
     st = calibrate(float(args.seconds), args.spin_us * 1e-6, not args.no_fifo, args.priority,
-                   start_wall=start_wall, lateness_out=args.lateness_out)
+                   start_wall=start_wall, lateness_out=args.lateness_out, cpu=args.cpu)
     if args.json:
         from .output import print_json
         print_json(st)
@@ -273,7 +278,8 @@ def _print_summary(s: dict) -> None:
                      f"{cal['lateness_p50_us']:.0f} / {cal['lateness_p99_us']:.0f}, {cal['misses']}"))
     can = (s.get("fidelity") or {}).get("canary")
     if can:
-        rows.append(("bare loop (beside the run) lateness p50 / p99 [us], misses",
+        rows.append((f"bare loops beside the run ({len(can.get('per_cpu') or [1])}, one per CPU) "
+                     "lateness p50 / p99 [us], misses",
                      f"{can['lateness_p50_us']:.0f} / {can['lateness_p99_us']:.0f}, {can['misses']}"))
         for role in ("master", "slave"):
             f = ((s.get("fidelity") or {}).get("roles") or {}).get(role) or {}
@@ -371,6 +377,8 @@ def add_commands(sub, add_experiment_flags) -> None:
                    help="with --start-file: give up after S s (300)")
     p.add_argument("--lateness-out", default=None, metavar="NPY",
                    help="save each tick's lateness [ns] there")
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="pin the loop to CPU N (a run's canaries: one per CPU)")
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("dash", help="live dashboard of a running job (until Ctrl-C)")

@@ -26,6 +26,13 @@ whole run, on the roles' tick grid (it starts at the run's common start instant)
 side's misses are then split into those the canary shared, the machine's (:func:`shared_misses`),
 and the side's own; the verdict names the machine when the canary was beyond the
 tolerances too.
+
+The canary is one loop per CPU (up to :data:`MAX_CANARIES`), each pinned to its CPU, and
+their figures are taken together (per tick, the latest of them): a VM stall often takes
+one vCPU only, and the sides' sleep timers may sit on it while a single canary's sat on the
+other (traced on this 2-vCPU VM: both sides woke 5.7 ms late together, with no event at
+all on CPU 1 meanwhile, while an unpinned canary woke on time every tick on CPU 0;
+BENCHMARKS.md, session 8).
 """
 
 from __future__ import annotations
@@ -40,17 +47,25 @@ SIDES = ("master", "slave")
 
 def calibrate(seconds: float = 1.0, spin_s: float = 200e-6, sched_fifo: bool = True,
               priority: int = 80, start_wall: float | None = None,
-              lateness_out: str | None = None) -> dict:
+              lateness_out: str | None = None, cpu: int | None = None) -> dict:
     """Run a bare 1 kHz deadline loop for ``seconds`` in this process; its stats.
 
     ``start_wall``: tick 0 is due at this wall-clock instant (the run's common start, as
     the roles compute it), else now. ``lateness_out``: save each tick's lateness [ns]
-    there (``.npy``, as the roles' ``<role>.lateness_ns.npy``)."""
+    there (``.npy``, as the roles' ``<role>.lateness_ns.npy``). ``cpu``: pin the loop to
+    this CPU first (``cpu`` in the stats: the CPU it was pinned to, null when not)."""
     import time
 
     import numpy as np
 
     from .rtloop import DeadlineLoop, try_sched_fifo
+    pinned = None
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {int(cpu)})
+            pinned = int(cpu)
+        except (OSError, ValueError):
+            pinned = None
     warn = try_sched_fifo(priority) if sched_fifo else "SCHED_FIFO disabled"
     n = int(round(seconds * 1000))
     loop = DeadlineLoop(1e-3, spin_s, n)
@@ -63,6 +78,7 @@ def calibrate(seconds: float = 1.0, spin_s: float = 200e-6, sched_fifo: bool = T
     st = loop.stats()
     st.pop("stalls", None)
     st["sched_fifo"] = warn is None
+    st["cpu"] = pinned
     if lateness_out:
         np.save(lateness_out, loop.lateness_ns[:loop.k])
     return st
@@ -81,19 +97,39 @@ def calibrate_subprocess(seconds: float, spin_s: float, sched_fifo: bool, priori
         return None
 
 
-CANARY_JSON = "canary.json"
+CANARY_JSON = "canary.json"                 # one unpinned canary (runs before session 8)
 CANARY_LATENESS = "canary.lateness_ns.npy"
+MAX_CANARIES = 4                            # one canary per CPU, on at most this many CPUs
+
+
+def canary_cpus() -> list:
+    """The CPUs to put a canary on: those this process may use, at most
+    :data:`MAX_CANARIES`; ``[None]`` (one unpinned canary) where affinity is unknown."""
+    try:
+        return sorted(os.sched_getaffinity(0))[:MAX_CANARIES]
+    except (AttributeError, OSError):
+        return [None]
+
+
+def canary_files(cpu) -> tuple[str, str]:
+    """``(json, lateness .npy)`` file names of the canary on ``cpu`` (None: unpinned)."""
+    if cpu is None:
+        return CANARY_JSON, CANARY_LATENESS
+    return f"canary.cpu{cpu}.json", f"canary.cpu{cpu}.lateness_ns.npy"
 
 
 def canary_cmd(run_dir, seconds: float, spin_s: float, sched_fifo: bool,
-               priority: int) -> list[str]:
-    """The canary's command line: ``teleop-net calibrate`` waiting for the run's
-    ``start.json`` (its common start instant), then ``seconds`` of bare loop; its JSON on
-    stdout, its lateness in ``run_dir/canary.lateness_ns.npy``."""
+               priority: int, cpu: int | None = None) -> list[str]:
+    """The command line of the canary on ``cpu``: ``teleop-net calibrate`` waiting for the
+    run's ``start.json`` (its common start instant), then ``seconds`` of bare loop pinned
+    to ``cpu``; its JSON on stdout (to ``canary_files(cpu)[0]``), its lateness in
+    ``run_dir/canary_files(cpu)[1]``."""
     from pathlib import Path
     d = Path(run_dir)
     return _calibrate_args(seconds, spin_s, sched_fifo, priority) + [
-        "--start-file", str(d / "start.json"), "--lateness-out", str(d / CANARY_LATENESS)]
+        "--start-file", str(d / "start.json"),
+        "--lateness-out", str(d / canary_files(cpu)[1])] + (
+        [] if cpu is None else ["--cpu", str(cpu)])
 
 
 def _calibrate_args(seconds: float, spin_s: float, sched_fifo: bool, priority: int) -> list:
@@ -129,18 +165,47 @@ def shared_misses(lateness_ns, canary_ns, period_ns: int = 1_000_000,
     return int(shared), int(len(miss) - shared)
 
 
+def combined_lateness(lateness: list, period_ns: int = 1_000_000) -> tuple:
+    """The canaries taken together: per tick the latest of them (over the ticks they all
+    ran), and its stats as :meth:`~teleop_net.runtime.rtloop.DeadlineLoop.stats` gives
+    them (no ``stalls``)."""
+    import numpy as np
+    n = min(len(x) for x in lateness)
+    can = np.max(np.stack([np.asarray(x[:n], dtype=np.int64) for x in lateness]), axis=0)
+    if n == 0:
+        return can, {"ticks": 0, "misses": 0}
+    us = can / 1e3
+    misses = int((can > period_ns).sum())
+    return can, {"ticks": int(n), "misses": misses, "miss_frac": misses / n,
+                 "lateness_p50_us": float(np.percentile(us, 50)),
+                 "lateness_p99_us": float(np.percentile(us, 99)),
+                 "lateness_p999_us": float(np.percentile(us, 99.9)),
+                 "lateness_max_us": float(us.max())}
+
+
 def canary_figures(run_dir) -> dict | None:
-    """The canary's stats from ``run_dir`` and, per side, its misses split into
-    ``misses_shared`` / ``misses_own`` (:func:`shared_misses`); None without a canary."""
+    """The canaries' figures from ``run_dir``, taken together (:func:`combined_lateness`;
+    each one's in ``per_cpu``), and, per side, its misses split into ``misses_shared`` /
+    ``misses_own`` (:func:`shared_misses` against them together); None without a canary."""
     from pathlib import Path
 
     import numpy as np
     d = Path(run_dir)
-    try:
-        st = json.loads((d / CANARY_JSON).read_text())
-        can = np.load(d / CANARY_LATENESS)
-    except (OSError, ValueError):
+    found = []
+    for js in sorted(d.glob("canary.cpu*.json")) + [d / CANARY_JSON]:
+        try:
+            st = json.loads(js.read_text())
+            lat = np.load(d / (js.name[:-len(".json")] + ".lateness_ns.npy"))
+        except (OSError, ValueError):
+            continue
+        found.append((st, lat))
+    if not found:
         return None
+    can, st = combined_lateness([lat for _, lat in found])
+    st["sched_fifo"] = all(bool(s.get("sched_fifo")) for s, _ in found)
+    st["per_cpu"] = [{k: s.get(k) for k in ("cpu", "ticks", "misses", "miss_frac",
+                                            "lateness_p99_us", "sched_fifo")}
+                     for s, _ in found]
     split = {}
     for side in SIDES:
         try:
@@ -200,7 +265,7 @@ def verdict(roles: dict, tol, calibration: dict | None = None,
             who = ("the machine stalled" if _beyond(canary, tol)
                    else "this side disturbed itself")
             loop_reasons[-1] += (f" [{f['misses_shared']} of its misses shared with the bare "
-                                 f"loop beside the run, which missed "
+                                 f"loops beside the run (one per CPU), which missed "
                                  f"{100 * canary['miss_frac']:.1f} %: {who}]")
         reasons.extend(loop_reasons)
         if (f["rx_delay_error_p99_ms"] is not None   # (1e-9 ms: the tick's float round-off)

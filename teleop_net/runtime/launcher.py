@@ -239,13 +239,15 @@ def _run_local(req: LocalRun, exp, run_id: str, site, hub_role: str) -> dict:
                 _child_cmd(role, req, run_id, run_dir, site_path), stdout=logs[role],
                 stderr=subprocess.STDOUT, start_new_session=True)
         if rt.canary:
-            # the bare loop beside the roles for the whole run (teleop_net.runtime.fidelity)
-            from .fidelity import CANARY_JSON, canary_cmd
-            logs["canary"] = open(run_dir / CANARY_JSON, "wb")
-            canary["proc"] = subprocess.Popen(
-                canary_cmd(run_dir, float(req.duration), rt.spin_us * 1e-6,
-                           rt.sched_fifo and not req.no_fifo, rt.priority),
-                stdout=logs["canary"], stderr=subprocess.DEVNULL, start_new_session=True)
+            # a bare loop per CPU beside the roles for the whole run (runtime.fidelity)
+            from .fidelity import canary_cmd, canary_cpus, canary_files
+            for cpu in canary_cpus():
+                key = f"canary{'' if cpu is None else cpu}"
+                logs[key] = open(run_dir / canary_files(cpu)[0], "wb")
+                canary.setdefault("procs", []).append(subprocess.Popen(
+                    canary_cmd(run_dir, float(req.duration), rt.spin_us * 1e-6,
+                               rt.sched_fifo and not req.no_fifo, rt.priority, cpu),
+                    stdout=logs[key], stderr=subprocess.DEVNULL, start_new_session=True))
 
     def respawn(role: str) -> subprocess.Popen:
         """A new process of ``role`` joining the run (only the link can)."""
@@ -264,9 +266,10 @@ def _run_local(req: LocalRun, exp, run_id: str, site, hub_role: str) -> dict:
         return summary
     finally:
         _stop_all(procs)
-        if canary.get("proc") is not None and canary["proc"].poll() is None:
-            canary["proc"].kill()
-            canary["proc"].wait()
+        for p in canary.get("procs", []):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
         for f in logs.values():
             f.close()
         if "entry" in reg:
@@ -445,17 +448,20 @@ def conduct(site, exp, run_dir: Path, *, spawn=None, procs=None, dash: bool = Fa
 
 
 def _canary_result(canary: dict | None, run_dir: Path, interrupted: bool) -> dict | None:
-    """The canary's figures once it has finished (it runs the run's duration from the
-    common start); none for a run cut short."""
-    p = (canary or {}).get("proc")
-    if p is None:
+    """The canaries' figures once they have finished (they run the run's duration from
+    the common start); none for a run cut short."""
+    ps = (canary or {}).get("procs") or []
+    if not ps:
         return None
-    try:
-        p.wait(timeout=0.1 if interrupted else 5.0)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait()
-        return None
+    for p in ps:
+        try:
+            p.wait(timeout=0.1 if interrupted else 5.0)
+        except subprocess.TimeoutExpired:
+            for q in ps:
+                if q.poll() is None:
+                    q.kill()
+                    q.wait()
+            return None
     from .fidelity import canary_figures
     return canary_figures(run_dir)
 
