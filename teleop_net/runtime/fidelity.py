@@ -167,20 +167,13 @@ def shared_misses(lateness_ns, canary_ns, period_ns: int = 1_000_000,
 
 def combined_lateness(lateness: list, period_ns: int = 1_000_000) -> tuple:
     """The canaries taken together: per tick the latest of them (over the ticks they all
-    ran), and its stats as :meth:`~teleop_net.runtime.rtloop.DeadlineLoop.stats` gives
-    them (no ``stalls``)."""
+    ran), and its :func:`~teleop_net.runtime.rtloop.lateness_stats`."""
     import numpy as np
+
+    from .rtloop import lateness_stats
     n = min(len(x) for x in lateness)
     can = np.max(np.stack([np.asarray(x[:n], dtype=np.int64) for x in lateness]), axis=0)
-    if n == 0:
-        return can, {"ticks": 0, "misses": 0}
-    us = can / 1e3
-    misses = int((can > period_ns).sum())
-    return can, {"ticks": int(n), "misses": misses, "miss_frac": misses / n,
-                 "lateness_p50_us": float(np.percentile(us, 50)),
-                 "lateness_p99_us": float(np.percentile(us, 99)),
-                 "lateness_p999_us": float(np.percentile(us, 99.9)),
-                 "lateness_max_us": float(us.max())}
+    return can, lateness_stats(can, period_ns)
 
 
 def canary_figures(run_dir) -> dict | None:

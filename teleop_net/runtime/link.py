@@ -330,7 +330,6 @@ def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dic
         status["state"] = "running"
         end = opts.duration_s + max_delay + 0.5
         poll_ns = max(int(round(opts.poll_s * 1e9)), 10_000)
-        idle_s = IDLE_WAKE_S if on_arrival else opts.poll_s
         next_tel = 0.0
         next_flush = 0.5
         with lock:
@@ -359,7 +358,7 @@ def run_link(site, profile: Profile, netem, seed: int, opts: LinkOptions) -> dic
                 now_ns = time.perf_counter_ns()
                 now = (now_ns - t0_ns) * 1e-9
                 if on_arrival:        # the loop only releases: wake for the next one
-                    nxt_idle = min(now + idle_s, next_flush,
+                    nxt_idle = min(now + IDLE_WAKE_S, next_flush,
                                    next_tel if opts.telemetry else next_flush)
                 else:                 # arrivals wait for the poll grid
                     nxt_idle = (int((now_ns - t0_ns) // poll_ns) + 1) * poll_ns * 1e-9

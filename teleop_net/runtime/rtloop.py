@@ -92,21 +92,33 @@ class DeadlineLoop:
         return late
 
     def stats(self) -> dict:
-        """Lateness percentiles [us] and misses over the ticks run."""
+        """Lateness percentiles [us] and misses over the ticks run (:func:`lateness_stats`),
+        and the ``stalls``."""
         n = min(self.k, len(self.lateness_ns))
-        lat = self.lateness_ns[:n] / 1e3
-        if n == 0:
-            return {"ticks": 0, "misses": 0}
-        return {
-            "ticks": int(n),
-            "misses": int(self.misses),
-            "miss_frac": float(self.misses / n),
-            "lateness_p50_us": float(np.percentile(lat, 50)),
-            "lateness_p99_us": float(np.percentile(lat, 99)),
-            "lateness_p999_us": float(np.percentile(lat, 99.9)),
-            "lateness_max_us": float(lat.max()),
-            "stalls": stalls(self.lateness_ns[:n], self.period_ns),
-        }
+        st = lateness_stats(self.lateness_ns[:n], self.period_ns)
+        if n:
+            st["stalls"] = stalls(self.lateness_ns[:n], self.period_ns)
+        return st
+
+
+def lateness_stats(lateness_ns: np.ndarray, period_ns: int) -> dict:
+    """``ticks``, ``misses`` (ticks started more than one period late), ``miss_frac`` and
+    the lateness percentiles [us] of a loop's per-tick lateness [ns]."""
+    lat_ns = np.asarray(lateness_ns)
+    n = len(lat_ns)
+    if n == 0:
+        return {"ticks": 0, "misses": 0}
+    lat = lat_ns / 1e3
+    misses = int((lat_ns > period_ns).sum())
+    return {
+        "ticks": int(n),
+        "misses": misses,
+        "miss_frac": float(misses / n),
+        "lateness_p50_us": float(np.percentile(lat, 50)),
+        "lateness_p99_us": float(np.percentile(lat, 99)),
+        "lateness_p999_us": float(np.percentile(lat, 99.9)),
+        "lateness_max_us": float(lat.max()),
+    }
 
 
 def stalls(lateness_ns: np.ndarray, period_ns: int, threshold_ns: int = STALL_NS) -> list[dict]:
